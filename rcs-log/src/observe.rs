@@ -20,7 +20,7 @@
 use std::any::{Any, TypeId};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use rcs_core::{CommandEvent, Hierarchy, Observer, Stamped, StatusEvent, StatusState, WriteEvent};
 use serde::Serialize;
@@ -30,6 +30,11 @@ use crate::LogError;
 use crate::recorder::{ChannelId, Decimation, Producer, RecordReport, Recorder, RecorderConfig};
 use crate::schema::{ChannelKind, ErasedEncoder, ImageEncoding, Payload};
 
+/// Name of the metadata record written at the end of a hierarchy recording: for each
+/// entry's channel, `{"level": .., "node": ..}` of the node that wrote it (`<external>`
+/// for writes from outside; empty when never written).
+pub const ENTRY_WRITERS_METADATA: &str = "rcs.entry_writers";
+
 #[derive(Clone)]
 struct Codec {
     kind: ChannelKind,
@@ -37,10 +42,19 @@ struct Codec {
     command: ErasedEncoder,
 }
 
+/// A further channel recorded from every entry of one type (`/<entry>/<suffix>`).
+#[derive(Clone)]
+struct Extra {
+    suffix: String,
+    kind: ChannelKind,
+    value: ErasedEncoder,
+}
+
 /// Encoders by value type: which blackboard entries and commands get recorded, and how.
 #[derive(Clone, Default)]
 pub struct Encoders {
     by_id: HashMap<TypeId, Codec>,
+    extras: HashMap<TypeId, Vec<Extra>>,
     by_name: HashMap<&'static str, TypeId>,
 }
 
@@ -112,6 +126,29 @@ impl Encoders {
         self
     }
 
+    /// Also record every entry of type `T` on a second channel `/<entry>/<suffix>` of
+    /// `kind` (e.g. a flow field as a colour picture beside its numbers).
+    pub fn also<T: Send + Sync + 'static>(
+        &mut self,
+        suffix: &str,
+        kind: ChannelKind,
+        encode: fn(&T, u64, ImageEncoding, &mut Vec<u8>) -> Result<(), String>,
+    ) -> &mut Self {
+        let value: ErasedEncoder =
+            Arc::new(move |v, t, i, out| encode(&stamped::<T>(v)?.value, t, i, out));
+        self.extras
+            .entry(TypeId::of::<T>())
+            .or_default()
+            .push(Extra {
+                suffix: suffix.trim_matches('/').to_string(),
+                kind,
+                value,
+            });
+        self.by_name
+            .insert(std::any::type_name::<T>(), TypeId::of::<T>());
+        self
+    }
+
     fn insert<T: 'static>(&mut self, c: Codec) {
         self.by_id.insert(TypeId::of::<T>(), c);
         self.by_name
@@ -137,7 +174,10 @@ struct Route {
 
 struct RecordingObserver {
     producer: Producer,
-    writes: HashMap<String, Route>,
+    /// Per entry: its channels, and the index of its slot in `writers`.
+    writes: HashMap<String, (Vec<Route>, usize)>,
+    /// The writing node of each recorded entry, set at its first write.
+    writers: Arc<Vec<OnceLock<String>>>,
     commands: HashMap<String, ChannelId>,
     statuses: HashMap<String, ChannelId>,
     command_codecs: HashMap<TypeId, ErasedEncoder>,
@@ -153,15 +193,21 @@ struct StatusMsg {
 
 impl Observer for RecordingObserver {
     fn on_write(&self, e: &WriteEvent<'_>) {
-        if let Some(r) = self.writes.get(e.entry) {
-            self.producer.push(
-                r.channel,
-                e.time.as_nanos(),
-                Payload::Erased {
-                    value: Arc::clone(e.value),
-                    encode: Arc::clone(&r.encode),
-                },
-            );
+        if let Some((routes, slot)) = self.writes.get(e.entry) {
+            if let Some(w) = self.writers.get(*slot) {
+                // Allocates once per entry, at its first write.
+                w.get_or_init(|| e.writer_name.to_string());
+            }
+            for r in routes {
+                self.producer.push(
+                    r.channel,
+                    e.time.as_nanos(),
+                    Payload::Erased {
+                        value: Arc::clone(e.value),
+                        encode: Arc::clone(&r.encode),
+                    },
+                );
+            }
         }
     }
     fn on_command(&self, e: &CommandEvent<'_>) {
@@ -198,6 +244,10 @@ impl Observer for RecordingObserver {
 /// A recording of a hierarchy: the recorder plus the observer installed on it.
 pub struct HierarchyRecorder {
     recorder: Recorder,
+    /// `(entry, topics)` of the recorded entries, in the order of `writers`.
+    entry_topics: Vec<(String, Vec<String>)>,
+    writers: Arc<Vec<OnceLock<String>>>,
+    node_levels: HashMap<String, String>,
     /// Entries left out because no encoder knows their type: `(entry, type name)`.
     pub unrecorded: Vec<(String, &'static str)>,
 }
@@ -230,30 +280,50 @@ impl HierarchyRecorder {
             .insert("hierarchy_name".into(), hierarchy.name().to_string());
         let diag = hierarchy.diagnostics();
         let dec = |topic: &str| options.decimation.get(topic).copied().unwrap_or_default();
-        let mut writes = Vec::new();
+        let mut writes: HashMap<String, (Vec<Route>, usize)> = HashMap::new();
+        let mut entry_topics = Vec::new();
         let mut unrecorded = Vec::new();
         for e in hierarchy.blackboard().entries() {
-            match encoders
-                .by_name
-                .get(e.type_name)
-                .and_then(|id| encoders.by_id.get(id))
-            {
-                Some(codec) => {
-                    let topic = format!("/{}", e.name);
-                    let id = config.add_channel(
-                        ChannelSpec::new(&topic, codec.kind.clone()).decimated(
-                            options
-                                .decimation
-                                .get(&e.name)
-                                .copied()
-                                .unwrap_or_else(|| dec(&topic)),
-                        ),
-                    );
-                    writes.push((e.name.clone(), id, Arc::clone(&codec.value)));
-                }
-                None => unrecorded.push((e.name.clone(), e.type_name)),
+            let id = encoders.by_name.get(e.type_name);
+            let codec = id.and_then(|id| encoders.by_id.get(id));
+            let extras = id.and_then(|id| encoders.extras.get(id));
+            if codec.is_none() && extras.is_none() {
+                unrecorded.push((e.name.clone(), e.type_name));
+                continue;
             }
+            let topic = format!("/{}", e.name);
+            let decimation = options
+                .decimation
+                .get(&e.name)
+                .copied()
+                .unwrap_or_else(|| dec(&topic));
+            let mut routes = Vec::new();
+            let mut topics = Vec::new();
+            if let Some(codec) = codec {
+                let channel = config.add_channel(
+                    ChannelSpec::new(&topic, codec.kind.clone()).decimated(decimation),
+                );
+                routes.push(Route {
+                    channel,
+                    encode: Arc::clone(&codec.value),
+                });
+                topics.push(topic.clone());
+            }
+            for x in extras.into_iter().flatten() {
+                let t = format!("{topic}/{}", x.suffix);
+                let d = options.decimation.get(&t).copied().unwrap_or(decimation);
+                let channel = config.add_channel(ChannelSpec::new(&t, x.kind.clone()).decimated(d));
+                routes.push(Route {
+                    channel,
+                    encode: Arc::clone(&x.value),
+                });
+                topics.push(t);
+            }
+            writes.insert(e.name.clone(), (routes, entry_topics.len()));
+            entry_topics.push((e.name.clone(), topics));
         }
+        let writers: Arc<Vec<OnceLock<String>>> =
+            Arc::new(entry_topics.iter().map(|_| OnceLock::new()).collect());
         let mut commands = HashMap::new();
         let mut statuses = HashMap::new();
         if !options.skip_links {
@@ -282,10 +352,8 @@ impl HierarchyRecorder {
         });
         let observer = RecordingObserver {
             producer: recorder.producer(),
-            writes: writes
-                .into_iter()
-                .map(|(name, channel, encode)| (name, Route { channel, encode }))
-                .collect(),
+            writes,
+            writers: Arc::clone(&writers),
             commands,
             statuses,
             command_codecs: encoders
@@ -300,6 +368,13 @@ impl HierarchyRecorder {
             .map_err(|e| LogError::Config(format!("installing the observer: {e}")))?;
         Ok(HierarchyRecorder {
             recorder,
+            entry_topics,
+            writers,
+            node_levels: diag
+                .nodes
+                .iter()
+                .map(|n| (n.name.clone(), n.level.name().to_string()))
+                .collect(),
             unrecorded,
         })
     }
@@ -315,6 +390,18 @@ impl HierarchyRecorder {
     /// # Errors
     /// As [`Recorder::finish`].
     pub fn finish(self) -> Result<RecordReport, LogError> {
-        self.recorder.finish()
+        let mut map = BTreeMap::new();
+        for ((_, topics), w) in self.entry_topics.iter().zip(self.writers.iter()) {
+            let node = w.get().map_or("", String::as_str);
+            let level = self.node_levels.get(node).map_or("", String::as_str);
+            for t in topics {
+                map.insert(
+                    t.clone(),
+                    serde_json::json!({"level": level, "node": node}).to_string(),
+                );
+            }
+        }
+        self.recorder
+            .finish_with(vec![(ENTRY_WRITERS_METADATA.to_string(), map)])
     }
 }

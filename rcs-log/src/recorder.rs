@@ -75,6 +75,21 @@ pub enum WhenFull {
     Wait,
 }
 
+/// Which clock bounds how long a message waits in an unfinished chunk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlushClock {
+    /// Wall time: a chunk is finished when its oldest message was written
+    /// `flush_interval` ago (crash safety for real-time runs).
+    #[default]
+    Wall,
+    /// Log time: a chunk is finished when a message's log time is `flush_interval` past
+    /// the chunk's first message. Chunk boundaries then depend only on the messages, so
+    /// the same messages in the same order give a byte-identical file (simulated runs
+    /// and replay).
+    LogTime,
+}
+
 /// Per-channel decimation, applied on the producer's side before the queue.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -176,6 +191,8 @@ pub struct RecorderConfig {
     /// and flushes the chunk when it is this old, so a killed process loses at most this
     /// much (plus what was still queued).
     pub flush_interval: Duration,
+    /// The clock `flush_interval` is measured on.
+    pub flush_clock: FlushClock,
     /// Capacity of the queue in messages. A push onto a full queue drops the message.
     pub queue_capacity: usize,
     /// Run metadata.
@@ -199,6 +216,7 @@ impl Default for RecorderConfig {
             compression_threads: 0,
             chunk_size_bytes: 4 << 20,
             flush_interval: Duration::from_millis(250),
+            flush_clock: FlushClock::Wall,
             queue_capacity: 8192,
             run: RunMetadata::default(),
             channels: Vec::new(),
@@ -266,6 +284,8 @@ struct Shared {
     stopping: AtomicBool,
     rejected_after_finish: AtomicU64,
     encode_errors: Mutex<Vec<String>>,
+    /// Metadata records handed to [`Recorder::finish_with`], written at the end.
+    final_metadata: Mutex<Vec<(String, BTreeMap<String, String>)>>,
 }
 
 struct QueuedMessage {
@@ -501,24 +521,15 @@ impl Recorder {
             stopping: AtomicBool::new(false),
             rejected_after_finish: AtomicU64::new(0),
             encode_errors: Mutex::new(Vec::new()),
+            final_metadata: Mutex::new(Vec::new()),
         });
         let thread_shared = Arc::clone(&shared);
-        let flush_interval = config.flush_interval;
+        let flush = (config.flush_interval, config.flush_clock);
         let delay = config.writer_delay_per_message;
         let images = config.image_encoding;
         let thread = std::thread::Builder::new()
             .name("rcs-log-writer".into())
-            .spawn(move || {
-                writer_loop(
-                    writer,
-                    rx,
-                    &thread_shared,
-                    &ids,
-                    flush_interval,
-                    delay,
-                    images,
-                )
-            })
+            .spawn(move || writer_loop(writer, rx, &thread_shared, &ids, flush, delay, images))
             .map_err(|e| LogError::Writer(e.to_string()))?;
         Ok(Recorder {
             producer: Some(Producer { shared, tx }),
@@ -550,14 +561,32 @@ impl Recorder {
     /// # Errors
     /// When writing failed at any point of the recording.
     pub fn finish(mut self) -> Result<RecordReport, LogError> {
-        self.finish_inner()
+        self.finish_inner(Vec::new())
     }
 
-    fn finish_inner(&mut self) -> Result<RecordReport, LogError> {
+    /// [`Recorder::finish`], writing the metadata records `metadata` (name, map) before
+    /// the drop report (for what is only known at the end).
+    ///
+    /// # Errors
+    /// As [`Recorder::finish`].
+    pub fn finish_with(
+        mut self,
+        metadata: Vec<(String, BTreeMap<String, String>)>,
+    ) -> Result<RecordReport, LogError> {
+        self.finish_inner(metadata)
+    }
+
+    fn finish_inner(
+        &mut self,
+        metadata: Vec<(String, BTreeMap<String, String>)>,
+    ) -> Result<RecordReport, LogError> {
         let Some(producer) = self.producer.take() else {
             return Err(LogError::Writer("already finished".into()));
         };
         let shared = Arc::clone(&producer.shared);
+        if let Ok(mut m) = shared.final_metadata.lock() {
+            *m = metadata;
+        }
         shared.stopping.store(true, Ordering::Release);
         drop(producer);
         let totals = match self.thread.take().map(JoinHandle::join) {
@@ -584,7 +613,7 @@ impl Recorder {
 impl Drop for Recorder {
     fn drop(&mut self) {
         if self.producer.is_some() {
-            let _ = self.finish_inner();
+            let _ = self.finish_inner(Vec::new());
         }
     }
 }
@@ -602,6 +631,7 @@ fn unreachable_producer() -> Producer {
             stopping: AtomicBool::new(true),
             rejected_after_finish: AtomicU64::new(0),
             encode_errors: Mutex::new(Vec::new()),
+            final_metadata: Mutex::new(Vec::new()),
         }),
         tx,
     }
@@ -647,7 +677,7 @@ fn writer_loop(
     rx: Receiver<QueuedMessage>,
     shared: &Shared,
     ids: &[u16],
-    flush_interval: Duration,
+    (flush_interval, flush_clock): (Duration, FlushClock),
     delay: Option<Duration>,
     images: ImageEncoding,
 ) -> Result<WriterTotals, LogError> {
@@ -655,8 +685,9 @@ fn writer_loop(
     let mut buf = Vec::with_capacity(1 << 16);
     let mut sequences = vec![0u32; ids.len()];
     let mut message_bytes = 0u64;
-    // Time the oldest unflushed message was written, if any.
+    // Time the oldest unflushed message was written, if any (wall or log time).
     let mut dirty_since: Option<Instant> = None;
+    let mut chunk_start_log: Option<u64> = None;
     let poll = flush_interval.min(Duration::from_millis(50));
     let mut write_one = |writer: &mut McapWriter, m: QueuedMessage| -> Result<(), LogError> {
         let ch = usize::from(m.channel);
@@ -680,6 +711,15 @@ fn writer_loop(
         )?;
         message_bytes += buf.len() as u64;
         shared.counters[ch].written.fetch_add(1, Ordering::Relaxed);
+        if flush_clock == FlushClock::LogTime {
+            // Every message passes here (also those drained at the end), so chunk
+            // boundaries depend only on the messages and their order.
+            let start = *chunk_start_log.get_or_insert(m.log_time_ns);
+            if m.log_time_ns.saturating_sub(start) >= flush_interval.as_nanos() as u64 {
+                writer.flush()?;
+                chunk_start_log = None;
+            }
+        }
         if let Some(d) = delay {
             std::thread::sleep(d);
         }
@@ -691,7 +731,9 @@ fn writer_loop(
             Ok(m) => {
                 last_time = last_time.max(m.log_time_ns);
                 write_one(&mut writer, m)?;
-                dirty_since.get_or_insert_with(Instant::now);
+                if flush_clock == FlushClock::Wall {
+                    dirty_since.get_or_insert_with(Instant::now);
+                }
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
@@ -734,6 +776,14 @@ fn writer_loop(
         },
         &buf,
     )?;
+    let finals = shared
+        .final_metadata
+        .lock()
+        .map(|mut m| std::mem::take(&mut *m))
+        .unwrap_or_default();
+    for (name, metadata) in finals {
+        writer.write_metadata(&mcap::records::Metadata { name, metadata })?;
+    }
     let drops: BTreeMap<String, String> = reports
         .iter()
         .map(|r| {

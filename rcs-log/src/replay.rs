@@ -18,7 +18,20 @@ use crate::tools::LogContents;
 
 /// Writes one logged message (its bytes) into the hierarchy at a time.
 pub type Feed = Box<dyn FnMut(HierarchyTime, &[u8]) -> Result<(), String> + Send>;
-type MakeFeed = Arc<dyn Fn(&Hierarchy, &str) -> Result<Feed, LogError> + Send + Sync>;
+type MakeFeed =
+    Arc<dyn Fn(&Hierarchy, &str, &ChannelMeta<'_>) -> Result<Feed, LogError> + Send + Sync>;
+
+/// The logged channel a message comes from, for decoders that depend on its schema
+/// (an image from a ROS 2 bag or from a Foxglove channel).
+#[derive(Debug, Clone, Copy)]
+pub struct ChannelMeta<'a> {
+    /// Topic.
+    pub topic: &'a str,
+    /// Schema name (empty when the channel has none).
+    pub schema_name: &'a str,
+    /// Message encoding (`json`, `cdr`, ...).
+    pub message_encoding: &'a str,
+}
 
 /// Decoders by the entry's value type: how logged bytes become blackboard values.
 #[derive(Clone, Default)]
@@ -55,18 +68,39 @@ impl Decoders {
         self.custom::<T>(|b| serde_json::from_slice(b).map_err(|e| e.to_string()))
     }
 
-    /// Decode entries of type `T` with `decode` (e.g. a camera image from CDR with
-    /// [`crate::ros::ImageDecoder`]).
+    /// Decode entries of type `T` with `decode` (bytes only).
     pub fn custom<T: Send + Sync + 'static>(
         &mut self,
         decode: fn(&[u8]) -> Result<T, String>,
     ) -> &mut Self {
-        let make: MakeFeed = Arc::new(move |h: &Hierarchy, entry: &str| {
+        self.with_channel::<T>(move |_m, b| decode(b))
+    }
+
+    /// Decode entries of type `T` with `decode(channel, bytes)`, which may look at the
+    /// channel's schema (e.g. a camera image from CDR or JSON with
+    /// [`crate::ros::ImageDecoder`]).
+    pub fn with_channel<T: Send + Sync + 'static>(
+        &mut self,
+        decode: impl Fn(&ChannelMeta<'_>, &[u8]) -> Result<T, String> + Send + Sync + 'static,
+    ) -> &mut Self {
+        let decode = Arc::new(decode);
+        let make: MakeFeed = Arc::new(move |h: &Hierarchy, entry: &str, m: &ChannelMeta<'_>| {
             let mut w = h
                 .external_writer::<T>(entry)
                 .map_err(|e| LogError::Config(format!("replay into `{entry}`: {e}")))?;
+            let decode = Arc::clone(&decode);
+            let (topic, schema, enc) = (
+                m.topic.to_string(),
+                m.schema_name.to_string(),
+                m.message_encoding.to_string(),
+            );
             let feed: Feed = Box::new(move |t, bytes| {
-                let v = decode(bytes)?;
+                let meta = ChannelMeta {
+                    topic: &topic,
+                    schema_name: &schema,
+                    message_encoding: &enc,
+                };
+                let v = decode(&meta, bytes)?;
                 w.write(t, v);
                 Ok(())
             });
@@ -74,6 +108,11 @@ impl Decoders {
         });
         self.by_name.insert(std::any::type_name::<T>(), make);
         self
+    }
+
+    /// Whether values of the type named `type_name` can be decoded.
+    pub fn knows(&self, type_name: &str) -> bool {
+        self.by_name.contains_key(type_name)
     }
 }
 
@@ -92,33 +131,66 @@ pub struct ReplayReport {
     pub safe_stopped: bool,
 }
 
-/// Replay `log` into the hierarchy of `sim`: each `(topic, entry)` pair of `map` feeds
-/// the log's `topic` into external entry `entry`; with an empty `map`, every external
-/// entry `e` whose type has a decoder is fed from topic `/e` when the log has it.
+/// Replay `log` into the hierarchy of `sim` as fast as possible; see [`replay_paced`].
 ///
 /// # Errors
-/// When a mapped topic is absent, an entry is not external or has no decoder, or a
-/// message does not decode (the error names the topic and the time).
+/// As [`replay_paced`].
 pub fn replay(
     log: &LogContents,
     sim: &mut SimExecutor,
     map: &[(String, String)],
     decoders: &Decoders,
 ) -> Result<ReplayReport, LogError> {
+    replay_paced(log, sim, map, decoders, None)
+}
+
+/// The `(topic, entry)` pairs a replay feeds: each pair of `map` (the log's `topic` into
+/// external entry `entry`), and every other external entry `e` whose type has a decoder
+/// from topic `/e` when the log has it (entries written by nodes the hierarchy does not
+/// run).
+pub fn feed_pairs(
+    log: &LogContents,
+    hierarchy: &Hierarchy,
+    map: &[(String, String)],
+    decoders: &Decoders,
+) -> Vec<(String, String, bool)> {
+    let mut pairs: Vec<(String, String, bool)> = map
+        .iter()
+        .map(|(t, e)| (t.clone(), e.clone(), true))
+        .collect();
+    for e in hierarchy.blackboard().entries() {
+        let topic = format!("/{}", e.name);
+        if decoders.knows(e.type_name)
+            && !map.iter().any(|(_, entry)| entry == &e.name)
+            && log.channel(&topic).is_some()
+        {
+            pairs.push((topic, e.name.clone(), false));
+        }
+    }
+    pairs
+}
+
+/// Replay `log` into the hierarchy of `sim` (see [`feed_pairs`] for what is fed): each
+/// message is written at its log time, just before the step at that time runs; the run
+/// ends one nanosecond after the last message. With `speed = Some(x)` the replay keeps
+/// hierarchy time at `x` times wall time (sleeping between messages); `None` runs as
+/// fast as possible.
+///
+/// # Errors
+/// When a mapped topic is absent, a mapped entry is not external or has no decoder, or
+/// a message does not decode (the error names the topic and the time).
+pub fn replay_paced(
+    log: &LogContents,
+    sim: &mut SimExecutor,
+    map: &[(String, String)],
+    decoders: &Decoders,
+    speed: Option<f64>,
+) -> Result<ReplayReport, LogError> {
     let t0 = Instant::now();
     let entries = sim.hierarchy().blackboard().entries();
-    let pairs: Vec<(String, String)> = if map.is_empty() {
-        entries
-            .iter()
-            .filter(|e| decoders.by_name.contains_key(e.type_name))
-            .map(|e| (format!("/{}", e.name), e.name.clone()))
-            .filter(|(topic, _)| log.channel(topic).is_some())
-            .collect()
-    } else {
-        map.to_vec()
-    };
+    let pairs = feed_pairs(log, sim.hierarchy(), map, decoders);
     let mut feeds: HashMap<u16, (String, Feed)> = HashMap::new();
-    for (topic, entry) in &pairs {
+    for (topic, entry, explicit) in &pairs {
         let ch = log
             .channel(topic)
             .ok_or_else(|| LogError::Config(format!("replay: the log has no topic {topic}")))?;
@@ -132,12 +204,17 @@ pub fn replay(
                 info.type_name
             ))
         })?;
-        match make(sim.hierarchy(), entry) {
+        let meta = ChannelMeta {
+            topic,
+            schema_name: log.schema_of(ch.id).map_or("", |s| s.name.as_str()),
+            message_encoding: &ch.message_encoding,
+        };
+        match make(sim.hierarchy(), entry, &meta) {
             Ok(feed) => {
                 feeds.insert(ch.id, (topic.clone(), feed));
             }
-            // With the default map, entries that are not external are outputs: skip.
-            Err(_) if map.is_empty() => {}
+            // Entries found by default that are not external are outputs: skip.
+            Err(_) if !explicit => {}
             Err(e) => return Err(e),
         }
     }
@@ -146,11 +223,21 @@ pub fn replay(
         .iter()
         .filter(|m| feeds.contains_key(&m.channel_id))
         .collect();
+    // Stable: messages of equal time keep their file order.
     msgs.sort_by_key(|m| m.log_time);
     let mut fed = 0u64;
     let mut safe_stopped = false;
     let mut last = None;
+    let start_ns = sim.now().as_nanos();
+    let pace = speed.filter(|s| s.is_finite() && *s > 0.0);
     for m in &msgs {
+        if let Some(x) = pace {
+            let due = m.log_time.saturating_sub(start_ns) as f64 / 1e9 / x;
+            let now = t0.elapsed().as_secs_f64();
+            if due > now {
+                std::thread::sleep(std::time::Duration::from_secs_f64(due - now));
+            }
+        }
         if sim.run_until(HierarchyTime(m.log_time)) == SimOutcome::SafeStopped {
             safe_stopped = true;
             break;

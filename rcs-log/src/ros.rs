@@ -37,6 +37,8 @@ pub struct GrayFrame {
     pub stamp_ns: u64,
     /// The log time of the message, ns.
     pub log_time_ns: u64,
+    /// The image's frame of reference (`header.frame_id`, `frame_id`).
+    pub frame_id: String,
     /// Pixels, row-major, `width * height` bytes.
     pub data: Vec<u8>,
 }
@@ -174,18 +176,29 @@ pub fn decode_ros2_image_into(cdr: &[u8], out: &mut GrayFrame) -> Result<(), Log
         let mut c = Cdr::new(cdr)?;
         let sec = c.u32()?;
         let nsec = c.u32()?;
-        let _frame = c.string()?;
+        let frame = c.string()?;
         let height = c.u32()?;
         let width = c.u32()?;
         let encoding = c.string()?;
         let big = c.u8()? != 0;
         let step = c.u32()?;
         let data = c.bytes()?;
-        Ok::<_, String>((stamp(sec, nsec), height, width, encoding, big, step, data))
+        Ok::<_, String>((
+            stamp(sec, nsec),
+            frame,
+            height,
+            width,
+            encoding,
+            big,
+            step,
+            data,
+        ))
     })();
-    let (st, height, width, encoding, big, step, data) =
+    let (st, frame, height, width, encoding, big, step, data) =
         r.map_err(|e| LogError::decode(ROS2_IMAGE, e))?;
     to_gray_into(encoding, big, width, height, step, data, &mut out.data)?;
+    out.frame_id.clear();
+    out.frame_id.push_str(frame);
     out.width = width;
     out.height = height;
     out.stamp_ns = st;
@@ -201,17 +214,19 @@ pub fn decode_foxglove_cdr_image_into(cdr: &[u8], out: &mut GrayFrame) -> Result
         let mut c = Cdr::new(cdr)?;
         let sec = c.u32()?;
         let nsec = c.u32()?;
-        let _frame = c.string()?;
+        let frame = c.string()?;
         let width = c.u32()?;
         let height = c.u32()?;
         let encoding = c.string()?;
         let step = c.u32()?;
         let data = c.bytes()?;
-        Ok::<_, String>((stamp(sec, nsec), height, width, encoding, step, data))
+        Ok::<_, String>((stamp(sec, nsec), frame, height, width, encoding, step, data))
     })();
-    let (st, height, width, encoding, step, data) =
+    let (st, frame, height, width, encoding, step, data) =
         r.map_err(|e| LogError::decode(FOXGLOVE_ROS2_RAW_IMAGE, e))?;
     to_gray_into(encoding, false, width, height, step, data, &mut out.data)?;
+    out.frame_id.clear();
+    out.frame_id.push_str(frame);
     out.width = width;
     out.height = height;
     out.stamp_ns = st;
@@ -229,6 +244,8 @@ struct JsonTime {
 #[derive(serde::Deserialize)]
 struct JsonRawImage {
     timestamp: Option<JsonTime>,
+    #[serde(default)]
+    frame_id: String,
     width: u32,
     height: u32,
     encoding: String,
@@ -255,6 +272,7 @@ pub fn decode_foxglove_json_image_into(json: &[u8], out: &mut GrayFrame) -> Resu
         &bytes,
         &mut out.data,
     )?;
+    out.frame_id = m.frame_id;
     out.width = m.width;
     out.height = m.height;
     out.stamp_ns = m.timestamp.map_or(0, |t| {

@@ -10,13 +10,30 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
 use anyhow::Context as _;
-use rcs_apps::indoor::nodes::{IndoorEntries, IndoorRecorder, IndoorSummary, Overrides};
-use rcs_apps::sim::WorldKind;
+use rcs_apps::indoor::avoid::{AvoidMode, SteeringCommand};
+use rcs_apps::indoor::nodes::{
+    BehaviorStats, CameraFrame, DivergenceField, Gaze, HazardSnapshot, IndoorEntries,
+    IndoorRecorder, IndoorSummary, Overrides, PlantStats,
+};
+use rcs_apps::sim::{Pose2, Twist, WorldKind};
 use rcs_core::{
     Diagnostics, Hierarchy, RealTimeExecutor, Registry, SimExecutor, SimOutcome, parse_config,
     parse_duration,
 };
+use rcs_log::observe::{Encoders, HierarchyRecorder, RecordOptions};
+use rcs_log::replay::{ChannelMeta, Decoders};
+use rcs_log::schema::encode_image_parts;
+use rcs_log::{
+    ChannelKind, Compression, Decimation, FlushClock, ImageEncoding, PixelFormat, RecordReport,
+    RecorderConfig, WhenFull,
+};
+use rcs_vision::Flow;
+use rcs_vision::image::Image;
+use rcs_vision::stabilize::StabilizedFrame;
 use serde::Serialize;
 
 /// Run a hierarchy file.
@@ -44,6 +61,51 @@ pub struct Args {
     /// indoor hierarchy `path.png` and `hazard.png`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Record the whole hierarchy into this MCAP file: every blackboard entry with a
+    /// known type, every command and status link; log time is hierarchy time.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Chunk compression of --record.
+    #[arg(long, default_value = "zstd", value_parser = parse_compression_arg)]
+    pub compression: Compression,
+    /// Decimate a recorded channel: TOPIC=every:N (every Nth message) or TOPIC=hz:F (at
+    /// most F per second of hierarchy time); TOPIC is an entry name, `/entry`,
+    /// `/command/NODE` or `/status/NODE` (repeatable).
+    #[arg(long, value_name = "TOPIC=every:N|hz:F")]
+    pub decimate: Vec<String>,
+}
+
+/// Parses `--compression`.
+pub fn parse_compression_arg(s: &str) -> Result<Compression, String> {
+    s.parse().map_err(|e: rcs_log::LogError| e.to_string())
+}
+
+/// Parses `--decimate` values into the recorder's decimation table.
+///
+/// # Errors
+/// A value that is not `TOPIC=every:N` or `TOPIC=hz:F` (with N >= 1, F > 0).
+pub fn parse_decimations(list: &[String]) -> anyhow::Result<BTreeMap<String, Decimation>> {
+    let mut out = BTreeMap::new();
+    for s in list {
+        let bad = || anyhow::anyhow!("--decimate {s:?}: expected TOPIC=every:N or TOPIC=hz:F");
+        let (topic, rule) = s.split_once('=').ok_or_else(bad)?;
+        let d = match rule.split_once(':').ok_or_else(bad)? {
+            ("every", n) => match n.trim().parse::<u32>() {
+                Ok(n) if n >= 1 => Decimation::EveryNth(n),
+                _ => return Err(bad()),
+            },
+            ("hz", f) => match f.trim().parse::<f64>() {
+                Ok(f) if f.is_finite() && f > 0.0 => Decimation::MaxHz(f),
+                _ => return Err(bad()),
+            },
+            _ => return Err(bad()),
+        };
+        if topic.trim().is_empty() {
+            return Err(bad());
+        }
+        out.insert(topic.trim().to_string(), d);
+    }
+    Ok(out)
 }
 
 /// Parses `--world`.
@@ -73,7 +135,263 @@ pub fn registry_with(overrides: Overrides) -> Registry {
     if let Err(e) = rcs_apps::indoor::nodes::register_with(&mut r, overrides) {
         eprintln!("internal error: {e}");
     }
+    if let Err(e) = rcs_vision::nodes::register(&mut r) {
+        eprintln!("internal error: {e}");
+    }
     r
+}
+
+// ---- Recording and replay: how the entry types of the known kinds go into a log and
+// ---- come back out of one.
+
+/// Encodes a camera frame as a mono8 `foxglove.RawImage`; its gaze goes into the
+/// `frame_id` (`camera;epoch=E;pan_rad=P`), so replay restores the frame exactly.
+fn encode_camera_frame(
+    f: &CameraFrame,
+    t: u64,
+    images: ImageEncoding,
+    out: &mut Vec<u8>,
+) -> Result<(), String> {
+    let (w, h) = f.image.size();
+    let frame_id = format!("camera;epoch={};pan_rad={}", f.epoch, f.pan_rad);
+    encode_image_parts(
+        w as u32,
+        h as u32,
+        PixelFormat::Mono8,
+        &frame_id,
+        f.image.as_slice(),
+        t,
+        images,
+        out,
+    )
+}
+
+fn encode_gray(
+    img: &Image<u8>,
+    t: u64,
+    images: ImageEncoding,
+    out: &mut Vec<u8>,
+) -> Result<(), String> {
+    let (w, h) = img.size();
+    encode_image_parts(
+        w as u32,
+        h as u32,
+        PixelFormat::Mono8,
+        "camera",
+        img.as_slice(),
+        t,
+        images,
+        out,
+    )
+}
+
+/// A flow field as JSON: `width`, `height`, row-major `u`, `v` (pixels per frame) and
+/// `valid` (0/1).
+fn encode_flow(f: &Flow, _t: u64, _i: ImageEncoding, out: &mut Vec<u8>) -> Result<(), String> {
+    let (w, h) = f.u.size();
+    serde_json::to_writer(
+        out,
+        &serde_json::json!({"width": w, "height": h, "u": f.u.as_slice(),
+            "v": f.v.as_slice(), "valid": f.valid.as_slice()}),
+    )
+    .map_err(|e| e.to_string())
+}
+
+/// A flow field as a colour-wheel rgb8 picture.
+fn encode_flow_picture(
+    f: &Flow,
+    t: u64,
+    images: ImageEncoding,
+    out: &mut Vec<u8>,
+) -> Result<(), String> {
+    let pic = rcs_vision::picture::flow_to_rgb(f, None);
+    let (w, h) = pic.size();
+    encode_image_parts(
+        w as u32,
+        h as u32,
+        PixelFormat::Rgb8,
+        "camera",
+        pic.as_bytes(),
+        t,
+        images,
+        out,
+    )
+}
+
+fn encode_field(
+    img: &Image<f32>,
+    out: &mut Vec<u8>,
+    extra: serde_json::Value,
+) -> Result<(), String> {
+    let (w, h) = img.size();
+    let mut v = serde_json::json!({"width": w, "height": h, "data": img.as_slice()});
+    if let (Some(m), serde_json::Value::Object(x)) = (v.as_object_mut(), extra) {
+        m.extend(x);
+    }
+    serde_json::to_writer(out, &v).map_err(|e| e.to_string())
+}
+
+/// Encoders for every entry and command type of the kinds [`registry`] knows.
+pub fn encoders() -> Encoders {
+    let mut e = Encoders::with_builtins();
+    e.json::<Pose2>("rcs.Pose2")
+        .json::<Twist>("rcs.Twist")
+        .json::<Gaze>("rcs.Gaze")
+        .json::<AvoidMode>("rcs.AvoidMode")
+        .json::<SteeringCommand>("rcs.SteeringCommand")
+        .json::<PlantStats>("rcs.PlantStats")
+        .json::<BehaviorStats>("rcs.BehaviorStats")
+        .json::<StabilizedFrame>("rcs.StabilizedFrame")
+        .custom::<CameraFrame>(ChannelKind::RawImage, encode_camera_frame)
+        .custom::<Image<u8>>(ChannelKind::RawImage, encode_gray)
+        .custom::<Arc<Image<u8>>>(ChannelKind::RawImage, |i, t, e, o| encode_gray(i, t, e, o))
+        .custom::<HazardSnapshot>(ChannelKind::json("rcs.Hazard"), |h, _, _, o| {
+            serde_json::to_writer(
+                o,
+                &serde_json::json!({"composite": h.composite, "best": h.best}),
+            )
+            .map_err(|e| e.to_string())
+        })
+        .custom::<DivergenceField>(ChannelKind::json("rcs.DivergenceField"), |d, _, _, o| {
+            encode_field(
+                &d.field,
+                o,
+                serde_json::json!({"pan_rad": d.pan_rad, "epoch": d.epoch}),
+            )
+        })
+        .custom::<Image<f32>>(ChannelKind::json("rcs.ImageF32"), |i, _, _, o| {
+            encode_field(i, o, serde_json::json!({}))
+        })
+        .custom::<Arc<Image<f32>>>(ChannelKind::json("rcs.ImageF32"), |i, _, _, o| {
+            encode_field(i, o, serde_json::json!({}))
+        })
+        .custom::<Flow>(ChannelKind::json("rcs.Flow"), encode_flow)
+        .also::<Flow>("picture", ChannelKind::RawImage, encode_flow_picture)
+        .custom::<Arc<Flow>>(ChannelKind::json("rcs.Flow"), |f, t, i, o| {
+            encode_flow(f, t, i, o)
+        })
+        .also::<Arc<Flow>>("picture", ChannelKind::RawImage, |f, t, i, o| {
+            encode_flow_picture(f, t, i, o)
+        });
+    e
+}
+
+/// A logged image (ROS 2 `sensor_msgs/msg/Image`, Foxglove raw image in CDR or JSON) as
+/// an 8-bit gray image, with its `frame_id`.
+fn decode_gray(m: &ChannelMeta<'_>, bytes: &[u8]) -> Result<(Image<u8>, String), String> {
+    let dec = rcs_log::ros::ImageDecoder::for_channel(m.schema_name, m.message_encoding)
+        .ok_or_else(|| {
+            format!(
+                "topic {} has schema {:?} ({}), not an image",
+                m.topic, m.schema_name, m.message_encoding
+            )
+        })?;
+    let mut g = rcs_log::ros::GrayFrame::default();
+    dec.decode_into(bytes, &mut g).map_err(|e| e.to_string())?;
+    let img =
+        Image::from_vec(g.width as usize, g.height as usize, g.data).map_err(|e| e.to_string())?;
+    Ok((img, g.frame_id))
+}
+
+/// A camera frame from a logged image: the gaze from a `frame_id` written by
+/// [`encoders`], else pan 0 and epoch 0 (a foreign camera).
+fn decode_camera_frame(m: &ChannelMeta<'_>, bytes: &[u8]) -> Result<CameraFrame, String> {
+    let (image, frame_id) = decode_gray(m, bytes)?;
+    let mut f = CameraFrame {
+        image,
+        pan_rad: 0.0,
+        epoch: 0,
+    };
+    for part in frame_id.split(';') {
+        if let Some(v) = part.strip_prefix("epoch=") {
+            f.epoch = v
+                .parse()
+                .map_err(|_| format!("frame_id {frame_id:?}: bad epoch"))?;
+        } else if let Some(v) = part.strip_prefix("pan_rad=") {
+            f.pan_rad = v
+                .parse()
+                .map_err(|_| format!("frame_id {frame_id:?}: bad pan_rad"))?;
+        }
+    }
+    Ok(f)
+}
+
+/// Decoders for the entry types replay can feed (sensor inputs of the known kinds).
+pub fn decoders() -> Decoders {
+    let mut d = Decoders::with_builtins();
+    d.json::<Pose2>()
+        .json::<Twist>()
+        .json::<AvoidMode>()
+        .json::<SteeringCommand>()
+        .with_channel::<CameraFrame>(decode_camera_frame)
+        .with_channel::<Image<u8>>(|m, b| decode_gray(m, b).map(|(i, _)| i))
+        .with_channel::<Arc<Image<u8>>>(|m, b| decode_gray(m, b).map(|(i, _)| Arc::new(i)));
+    d
+}
+
+/// Starts recording `h` into `path` (simulated runs: wait for the writer rather than
+/// drop, chunks bounded in log time so equal runs give equal bytes; real time: drop
+/// when full and count, chunks flushed every 250 ms of wall time).
+pub fn start_recording(
+    h: &Hierarchy,
+    path: &Path,
+    compression: Compression,
+    decimation: BTreeMap<String, Decimation>,
+    clock_mode: &str,
+) -> anyhow::Result<HierarchyRecorder> {
+    let simulated = clock_mode != "real_time";
+    let config = RecorderConfig {
+        compression,
+        when_full: if simulated {
+            WhenFull::Wait
+        } else {
+            WhenFull::Drop
+        },
+        flush_clock: if simulated {
+            FlushClock::LogTime
+        } else {
+            FlushClock::Wall
+        },
+        ..RecorderConfig::default()
+    };
+    let options = RecordOptions {
+        decimation,
+        clock_mode: clock_mode.to_string(),
+        skip_links: false,
+    };
+    HierarchyRecorder::start(h, path, config, &encoders(), &options)
+        .with_context(|| format!("recording into {}", path.display()))
+}
+
+/// What `--json` says about a recording.
+#[derive(Serialize)]
+pub struct RecordSummary {
+    /// The log written.
+    pub path: PathBuf,
+    /// Messages written.
+    pub written: u64,
+    /// Messages dropped because the queue was full (per channel in the log).
+    pub dropped: u64,
+    /// Size of the log, bytes.
+    pub file_bytes: u64,
+    /// Entries not recorded (no encoder for their type): `entry: type`.
+    pub unrecorded: Vec<String>,
+}
+
+impl RecordSummary {
+    /// From the recorder's report and its unrecorded entries.
+    pub fn new(r: &RecordReport, unrecorded: &[(String, &'static str)]) -> Self {
+        RecordSummary {
+            path: r.path.clone(),
+            written: r.total_written(),
+            dropped: r.total_dropped(),
+            file_bytes: r.file_bytes,
+            unrecorded: unrecorded
+                .iter()
+                .map(|(e, t)| format!("{e}: {t}"))
+                .collect(),
+        }
+    }
 }
 
 /// Loads and validates `path` with `registry`, overriding the seed if given. Prints
@@ -124,6 +442,9 @@ pub struct Summary {
     /// The simulated indoor run's figures, when the hierarchy is one.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub indoor: Option<IndoorFigures>,
+    /// The recording, with --record.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record: Option<RecordSummary>,
     /// Per-level stats, per-node state, links, entries.
     #[serde(flatten)]
     pub diagnostics: Diagnostics,
@@ -185,8 +506,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let (summary, outputs) =
+    let recorder = match &args.record {
+        Some(path) => Some(start_recording(
+            &h,
+            path,
+            args.compression,
+            parse_decimations(&args.decimate)?,
+            if args.sim { "simulated" } else { "real_time" },
+        )?),
+        None => None,
+    };
+    let (mut summary, outputs) =
         execute_with(h, args.sim, args.duration, progress, args.out.as_deref())?;
+    if let Some(rec) = recorder {
+        let unrecorded = rec.unrecorded.clone();
+        let report = rec.finish().context("finishing the recording")?;
+        let r = RecordSummary::new(&report, &unrecorded);
+        if !args.json {
+            eprintln!(
+                "recorded {} messages into {} ({} bytes), {} dropped{}",
+                r.written,
+                r.path.display(),
+                r.file_bytes,
+                r.dropped,
+                if r.unrecorded.is_empty() {
+                    String::new()
+                } else {
+                    format!("; not recorded: {}", r.unrecorded.join(", "))
+                }
+            );
+        }
+        summary.record = Some(r);
+    }
     if let Some(dir) = &args.out {
         write_outputs(dir, &summary, &outputs)?;
     }
@@ -283,6 +634,7 @@ fn execute_with(
                 node_cycles: ex.node_cycles(),
                 safe_stopped: outcome == SimOutcome::SafeStopped,
                 indoor: indoor.as_ref().map(|(_, s)| IndoorFigures::from(s)),
+                record: None,
                 diagnostics: ex.diagnostics(),
             },
             Outputs { indoor },
@@ -300,6 +652,7 @@ fn execute_with(
                 node_cycles,
                 safe_stopped: report.safe_stopped,
                 indoor: None,
+                record: None,
                 diagnostics: report.diagnostics,
             },
             Outputs { indoor: None },
