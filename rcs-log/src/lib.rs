@@ -36,6 +36,6 @@ pub use schema::{
     LogLevel, LogLine, Payload, PixelFormat, RawImage,
 };
 pub use tools::{
-    CheckReport, CheckStatus, DiffOutcome, LogInfo, RecoverReport, check, check_bytes, diff, info,
-    read_messages, recover,
+    CheckReport, CheckStatus, DiffOutcome, LogInfo, RecoverReport, check, check_bytes, diff,
+    diff_topics, info, read_messages, recover,
 };

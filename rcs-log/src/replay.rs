@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use rcs_core::{Hierarchy, HierarchyTime, SimExecutor, SimOutcome};
+use rcs_core::{Hierarchy, HierarchyTime, Level, SimExecutor, SimOutcome};
 use serde::de::DeserializeOwned;
 
 use crate::LogError;
@@ -129,6 +129,25 @@ pub struct ReplayReport {
     pub wall_s: f64,
     /// Whether the hierarchy safe-stopped.
     pub safe_stopped: bool,
+    /// The `(topic, entry)` pairs fed.
+    pub fed: Vec<(String, String)>,
+    /// Subtracted from log times to get hierarchy times (0 for rcs logs; the first fed
+    /// message's log time for foreign logs).
+    pub time_offset_ns: u64,
+}
+
+/// The level of the node that wrote `topic` in the recorded run (from the log's
+/// [`crate::observe::ENTRY_WRITERS_METADATA`]), `None` for writes from outside the
+/// hierarchy or a log without the record.
+fn writer_level(
+    writers: Option<&std::collections::BTreeMap<String, String>>,
+    topic: &str,
+) -> Option<Level> {
+    let v: serde_json::Value = serde_json::from_str(writers?.get(topic)?).ok()?;
+    let level = v.get("level")?.as_str()?;
+    Level::from_name(level).or_else(|| {
+        serde_json::from_value::<Level>(serde_json::Value::String(level.to_string())).ok()
+    })
 }
 
 /// Replay `log` into the hierarchy of `sim` as fast as possible; see [`replay_paced`].
@@ -171,8 +190,12 @@ pub fn feed_pairs(
 }
 
 /// Replay `log` into the hierarchy of `sim` (see [`feed_pairs`] for what is fed): each
-/// message is written at its log time, just before the step at that time runs; the run
-/// ends one nanosecond after the last message. With `speed = Some(x)` the replay keeps
+/// message is written stamped with its log time `t`, just before the step at `t` runs
+/// (as an external sensor wrote it) or, when the log says a node of a level lower than
+/// every level of the replayed hierarchy wrote it, just after that step (in the
+/// recorded run the levels above the writer ran before it at `t`, levels run from the
+/// highest down), so the replayed nodes see each value in the cycle they saw it when
+/// recorded. The run ends one nanosecond after the last message. With `speed = Some(x)` the replay keeps
 /// hierarchy time at `x` times wall time (sleeping between messages); `None` runs as
 /// fast as possible.
 ///
@@ -189,7 +212,10 @@ pub fn replay_paced(
     let t0 = Instant::now();
     let entries = sim.hierarchy().blackboard().entries();
     let pairs = feed_pairs(log, sim.hierarchy(), map, decoders);
-    let mut feeds: HashMap<u16, (String, Feed)> = HashMap::new();
+    let mut feeds: HashMap<u16, (String, Feed, bool)> = HashMap::new();
+    let mut fed_pairs = Vec::new();
+    let writers = log.metadata(crate::observe::ENTRY_WRITERS_METADATA);
+    let levels = sim.hierarchy().levels();
     for (topic, entry, explicit) in &pairs {
         let ch = log
             .channel(topic)
@@ -211,7 +237,10 @@ pub fn replay_paced(
         };
         match make(sim.hierarchy(), entry, &meta) {
             Ok(feed) => {
-                feeds.insert(ch.id, (topic.clone(), feed));
+                let late = writer_level(writers, topic)
+                    .is_some_and(|w| !levels.is_empty() && levels.iter().all(|l| *l > w));
+                feeds.insert(ch.id, (topic.clone(), feed, late));
+                fed_pairs.push((topic.clone(), entry.clone()));
             }
             // Entries found by default that are not external are outputs: skip.
             Err(_) if !explicit => {}
@@ -223,30 +252,50 @@ pub fn replay_paced(
         .iter()
         .filter(|m| feeds.contains_key(&m.channel_id))
         .collect();
-    // Stable: messages of equal time keep their file order.
-    msgs.sort_by_key(|m| m.log_time);
+    // Stable: messages of equal time keep their file order, those fed before the step
+    // first.
+    let late_ids: std::collections::HashSet<u16> = feeds
+        .iter()
+        .filter(|(_, f)| f.2)
+        .map(|(id, _)| *id)
+        .collect();
+    msgs.sort_by_key(|m| (m.log_time, late_ids.contains(&m.channel_id)));
+    // A foreign log (no rcs run metadata) keeps its own clock (Unix time, say): shift it
+    // so its first fed message is at hierarchy time 0.
+    let offset = if log.metadata(crate::recorder::RUN_METADATA).is_some() {
+        0
+    } else {
+        msgs.first().map_or(0, |m| m.log_time)
+    };
     let mut fed = 0u64;
     let mut safe_stopped = false;
     let mut last = None;
     let start_ns = sim.now().as_nanos();
     let pace = speed.filter(|s| s.is_finite() && *s > 0.0);
     for m in &msgs {
+        let t = m.log_time - offset;
         if let Some(x) = pace {
-            let due = m.log_time.saturating_sub(start_ns) as f64 / 1e9 / x;
+            let due = t.saturating_sub(start_ns) as f64 / 1e9 / x;
             let now = t0.elapsed().as_secs_f64();
             if due > now {
                 std::thread::sleep(std::time::Duration::from_secs_f64(due - now));
             }
         }
-        if sim.run_until(HierarchyTime(m.log_time)) == SimOutcome::SafeStopped {
+        let late = late_ids.contains(&m.channel_id);
+        let until = if late {
+            HierarchyTime(t).plus_nanos(1)
+        } else {
+            HierarchyTime(t)
+        };
+        if sim.run_until(until) == SimOutcome::SafeStopped {
             safe_stopped = true;
             break;
         }
-        if let Some((topic, feed)) = feeds.get_mut(&m.channel_id) {
-            feed(HierarchyTime(m.log_time), &m.data)
+        if let Some((topic, feed, _)) = feeds.get_mut(&m.channel_id) {
+            feed(HierarchyTime(t), &m.data)
                 .map_err(|e| LogError::decode(format!("{topic} at {} ns", m.log_time), e))?;
             fed += 1;
-            last = Some(m.log_time);
+            last = Some(t);
         }
     }
     if let (false, Some(t)) = (safe_stopped, last) {
@@ -259,5 +308,7 @@ pub fn replay_paced(
         sim_time_ns: sim.now().as_nanos(),
         wall_s: t0.elapsed().as_secs_f64(),
         safe_stopped,
+        fed: fed_pairs,
+        time_offset_ns: offset,
     })
 }

@@ -472,19 +472,51 @@ pub fn diff(
     ignore_topics: &[&str],
     limits: ReadLimits,
 ) -> Result<DiffOutcome, LogError> {
+    diff_topics(a, b, ignore_topics, &[], limits)
+}
+
+/// [`diff`] over only the topics in `only_topics` (all when empty; a topic of
+/// `only_topics` absent from both logs is a difference), less `ignore_topics`: to
+/// compare the channels a replay recomputed.
+///
+/// # Errors
+/// When either file cannot be read at all.
+pub fn diff_topics(
+    a: impl AsRef<Path>,
+    b: impl AsRef<Path>,
+    ignore_topics: &[&str],
+    only_topics: &[&str],
+    limits: ReadLimits,
+) -> Result<DiffOutcome, LogError> {
     let a = read_messages(a, limits)?;
     let b = read_messages(b, limits)?;
-    let ta = by_topic(&a, ignore_topics);
-    let tb = by_topic(&b, ignore_topics);
+    let ta = by_topic(&a, ignore_topics, only_topics);
+    let tb = by_topic(&b, ignore_topics, only_topics);
+    if let Some(t) = only_topics
+        .iter()
+        .find(|t| !ta.contains_key(**t) && !tb.contains_key(**t))
+    {
+        return Ok(DiffOutcome::Different {
+            topic: (*t).to_string(),
+            log_time_ns: None,
+            what: "channel in neither log".into(),
+        });
+    }
     compare(&ta, &tb)
 }
 
 type Chan<'x> = (String, Vec<&'x OwnedMessage>);
 
-fn by_topic<'c>(c: &'c LogContents, ignore_topics: &[&str]) -> BTreeMap<String, Chan<'c>> {
+fn by_topic<'c>(
+    c: &'c LogContents,
+    ignore_topics: &[&str],
+    only_topics: &[&str],
+) -> BTreeMap<String, Chan<'c>> {
     let mut m: BTreeMap<String, Chan<'c>> = BTreeMap::new();
     for ch in c.channels.values() {
-        if ignore_topics.contains(&ch.topic.as_str()) {
+        if ignore_topics.contains(&ch.topic.as_str())
+            || (!only_topics.is_empty() && !only_topics.contains(&ch.topic.as_str()))
+        {
             continue;
         }
         let s = c.schemas.get(&ch.schema_id);

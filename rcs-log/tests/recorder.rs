@@ -276,3 +276,37 @@ fn wait_mode_loses_nothing_under_a_slow_writer() -> anyhow::Result<()> {
     assert_eq!((rep.channels[0].written, rep.total_dropped()), (200, 0));
     Ok(())
 }
+
+#[test]
+fn log_time_flushing_gives_the_same_chunks_and_bytes_whatever_the_writer_pace() -> anyhow::Result<()>
+{
+    let dir = tempfile::tempdir()?;
+    let mut files = Vec::new();
+    // The second run is slowed down so the writer drains the rest at finish: chunk
+    // boundaries must not depend on that.
+    for (i, delay) in [None, Some(Duration::from_micros(200))]
+        .into_iter()
+        .enumerate()
+    {
+        let path = dir.path().join(format!("{i}.mcap"));
+        let mut cfg = RecorderConfig {
+            flush_clock: rcs_log::FlushClock::LogTime,
+            flush_interval: Duration::from_millis(10),
+            when_full: rcs_log::WhenFull::Wait,
+            writer_delay_per_message: delay,
+            ..RecorderConfig::default()
+        };
+        let a = cfg.add_channel(ChannelSpec::new("/a", ChannelKind::json("n")));
+        let rec = Recorder::start(&path, cfg)?;
+        for k in 0..500u64 {
+            rec.push(a, k * 1_000_000, Payload::Json(Arc::new(k)));
+        }
+        rec.finish()?;
+        files.push(std::fs::read(&path)?);
+    }
+    assert_eq!(files[0], files[1]);
+    let log = read_messages(dir.path().join("0.mcap"), ReadLimits::default())?;
+    // 500 ms of log time in chunks of 10 ms (11 messages each: 0..=10 ms, ...).
+    assert!(log.scan.chunks >= 40, "{}", log.scan.chunks);
+    Ok(())
+}

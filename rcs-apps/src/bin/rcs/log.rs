@@ -53,6 +53,9 @@ enum LogCommand {
         /// Topics to leave out (repeatable).
         #[arg(long = "ignore")]
         ignore: Vec<String>,
+        /// Compare only these topics (repeatable), e.g. the channels a replay recomputed.
+        #[arg(long = "only")]
+        only: Vec<String>,
         /// Also compare the recorder's own statistics channel.
         #[arg(long)]
         with_stats: bool,
@@ -190,6 +193,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             a,
             b,
             ignore,
+            only,
             with_stats,
             json,
         } => {
@@ -197,7 +201,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             if !with_stats {
                 skip.push(STATS_TOPIC);
             }
-            let d = rcs_log::diff(&a, &b, &skip, limits)?;
+            let only: Vec<&str> = only.iter().map(String::as_str).collect();
+            let d = rcs_log::diff_topics(&a, &b, &skip, &only, limits)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&d)?);
             }

@@ -9,6 +9,7 @@ mod flow;
 mod flow_ae;
 mod imo;
 mod log;
+mod replay;
 mod run;
 mod stabilize;
 mod synth;
@@ -43,6 +44,8 @@ enum Command {
     Synth(synth::Args),
     /// Inspect, check, recover and compare MCAP logs.
     Log(log::Args),
+    /// Replay a log's sensor channels through a hierarchy (simulated executor).
+    Replay(replay::Args),
 }
 
 fn main() -> anyhow::Result<ExitCode> {
@@ -64,5 +67,6 @@ fn main() -> anyhow::Result<ExitCode> {
         Command::Imo(args) => imo::run(args),
         Command::Synth(args) => synth::run(args),
         Command::Log(args) => log::run(args),
+        Command::Replay(args) => replay::run(args),
     }
 }
