@@ -118,3 +118,106 @@ fn info_check_recover_diff() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A ROS 2 bag of 64x64 frames of a texture sliding right by one pixel per frame.
+fn sliding_bag(path: &Path, n: u64) {
+    let frames: Vec<(u64, u32, u32, Vec<u8>)> = (0..n)
+        .map(|k| {
+            let px = (0..64 * 64)
+                .map(|i| {
+                    let (x, y) = ((i % 64) as f64 - k as f64, (i / 64) as f64);
+                    (128.0 + 60.0 * (0.5 * x).sin() * (0.3 * y + 0.2 * x).cos()) as u8
+                })
+                .collect();
+            (1_000_000_000 + k * 33_000_000, 64, 64, px)
+        })
+        .collect();
+    let refs: Vec<_> = frames
+        .iter()
+        .map(|(t, w, h, p)| (*t, *w, *h, p.as_slice()))
+        .collect();
+    rcs_log::ros::write_ros2_image_bag(path, "/camera/image", &refs).expect("bag");
+}
+
+#[test]
+fn vision_commands_read_frames_from_an_mcap_topic() {
+    let d = tmpdir("mcap_input");
+    let bag = d.join("bag.mcap");
+    sliding_bag(&bag, 12);
+    let bag_s = bag.to_str().unwrap();
+    let (code, out) = rcs(&[
+        "flow",
+        "--method",
+        "camus",
+        "--mcap",
+        bag_s,
+        "--topic",
+        "/camera/image",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{out}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("json");
+    assert_eq!(
+        (v["width"].as_u64(), v["height"].as_u64()),
+        (Some(64), Some(64))
+    );
+    // Stabilized frames are written under frame_NNNNN.png names.
+    let out_dir = d.join("stab");
+    let (code, out) = rcs(&[
+        "stabilize",
+        "--mcap",
+        bag_s,
+        "--topic",
+        "/camera/image",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}");
+    assert!(out_dir.join("frame_00000.png").exists());
+    assert!(out_dir.join("frame_00011.png").exists());
+    let (code, out) = rcs(&["imo", "--mcap", bag_s, "--topic", "/camera/image", "--json"]);
+    assert_eq!(code, 0, "{out}");
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn mcap_input_errors_name_the_topic() {
+    let d = tmpdir("mcap_errors");
+    let bag = d.join("bag.mcap");
+    sliding_bag(&bag, 3);
+    let json = d.join("json.mcap");
+    record(&json, 5, 1 << 20);
+    // Absent topic: named, with the topics the log has.
+    let (code, out) = rcs(&["flow", "--mcap", bag.to_str().unwrap(), "--topic", "/nope"]);
+    assert_ne!(code, 0);
+    assert!(
+        out.contains("/nope") && out.contains("/camera/image"),
+        "{out}"
+    );
+    // Not an image.
+    let (code, out) = rcs(&[
+        "flow",
+        "--mcap",
+        json.to_str().unwrap(),
+        "--topic",
+        "/servo/pos",
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        out.contains("/servo/pos") && out.contains("not a supported image"),
+        "{out}"
+    );
+    // --mcap needs --topic; frames and --mcap exclude each other.
+    let (code, _) = rcs(&["flow", "--mcap", bag.to_str().unwrap()]);
+    assert_ne!(code, 0);
+    let (code, _) = rcs(&[
+        "flow",
+        "a.png",
+        "--mcap",
+        bag.to_str().unwrap(),
+        "--topic",
+        "/t",
+    ]);
+    assert_ne!(code, 0);
+    std::fs::remove_dir_all(&d).ok();
+}

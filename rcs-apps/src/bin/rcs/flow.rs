@@ -14,7 +14,7 @@ use rcs_vision::horn_schunck::{self, HornSchunckParams};
 use rcs_vision::image::Image;
 use rcs_vision::liu::{self, LiuParams};
 use rcs_vision::lucas_kanade::{self, LucasKanadeParams};
-use rcs_vision::{eval, flo, io, picture};
+use rcs_vision::{eval, flo, picture};
 
 const LONG_ABOUT: &str = "\
 Computes the optical flow of one frame of an image sequence (PNG, PGM or PPM files, or
@@ -83,9 +83,10 @@ pub struct Args {
     /// A method parameter, KEY=VALUE (repeatable), e.g. --set temporal_depth=4.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Image files (or folders of them) in time order.
-    #[arg(required = true, value_name = "FRAME")]
-    pub frames: Vec<PathBuf>,
+    /// The frames: image files (or folders of them) in time order, or `--mcap FILE
+    /// --topic T`.
+    #[command(flatten)]
+    pub input: crate::stabilize::FrameInput,
     /// Frame whose forward flow is reported, 0-based (default: the second-to-last).
     #[arg(long, value_name = "N")]
     pub reference: Option<usize>,
@@ -296,8 +297,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         bail!("--repeat must be at least 1");
     }
     let sets = parse_sets(&args.set)?;
-    let names = io::list_sequence(&args.frames)?;
-    let frames = io::load_sequence(&names)?;
+    let (names, frames) = args.input.load(0, "flow")?;
     if frames.len() < 2 {
         bail!(
             "flow needs at least 2 frames, got {} ({})",

@@ -6,14 +6,14 @@ use rcs_vision::outdoor::truth_objects;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::stabilize::{expand_frames, median, read_sequence, split_set, write_gray};
+use crate::stabilize::{FrameInput, median, read_sequence, split_set, write_gray};
 
 /// Detect independently moving objects in FRAME...
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Input frames (8-bit grey), or one folder holding them.
-    #[arg(required = true)]
-    pub frames: Vec<PathBuf>,
+    /// The frames.
+    #[command(flatten)]
+    pub input: FrameInput,
     /// Folder of per-frame truth masks (`mask*.png`, 0 background, each other value one
     /// object), in frame order: report precision, recall and F1 at IoU >= 0.5.
     #[arg(long)]
@@ -39,8 +39,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let (k, v) = split_set(s)?;
         params.set(k, v)?;
     }
-    let paths = expand_frames(&args.frames)?;
-    let frames = read_sequence(&paths, 2, "imo")?;
+    let (paths, frames) = args.input.load(2, "imo")?;
     let truth = match &args.truth {
         None => None,
         Some(dir) => {

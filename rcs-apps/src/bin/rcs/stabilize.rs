@@ -8,12 +8,74 @@ use rcs_vision::stabilize::{StabilizeParams, Stabilizer, itf_psnr};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+/// Where a vision command's frames come from: image files, or an image topic of an MCAP
+/// log (`--mcap FILE --topic T`: a ROS 2 `sensor_msgs/msg/Image` or Foxglove raw image
+/// channel, mono8/rgb8/bgr8/mono16, read as 8-bit grey in log-time order).
+#[derive(clap::Args, Debug)]
+pub struct FrameInput {
+    /// Input frames (PNG, PGM, PPM or PNM, read as 8-bit grey) in time order, or folders
+    /// holding them.
+    #[arg(value_name = "FRAME", required_unless_present = "mcap")]
+    pub frames: Vec<PathBuf>,
+    /// Read the frames from this MCAP log instead (with --topic).
+    #[arg(
+        long,
+        value_name = "FILE.mcap",
+        requires = "topic",
+        conflicts_with = "frames"
+    )]
+    pub mcap: Option<PathBuf>,
+    /// The image topic of --mcap, e.g. /camera/image.
+    #[arg(long, value_name = "TOPIC", requires = "mcap")]
+    pub topic: Option<String>,
+}
+
+impl FrameInput {
+    /// The frames and their names (the files, or `frame_00000.png`... for a log's
+    /// frames, the names outputs are written under); at least `min` frames, all of one
+    /// size.
+    pub fn load(&self, min: usize, what: &str) -> Result<(Vec<PathBuf>, Vec<Image<u8>>)> {
+        let (Some(log), Some(topic)) = (&self.mcap, &self.topic) else {
+            let paths = expand_frames(&self.frames)?;
+            let frames = read_sequence(&paths, min, what)?;
+            return Ok((paths, frames));
+        };
+        let grays = rcs_log::ros::read_gray_frames(log, topic, rcs_log::ReadLimits::default())
+            .with_context(|| format!("reading images of {topic} from {}", log.display()))?;
+        if grays.len() < min {
+            bail!(
+                "{what} needs at least {min} frames, topic {topic} of {} has {}",
+                log.display(),
+                grays.len()
+            );
+        }
+        let mut frames: Vec<Image<u8>> = Vec::with_capacity(grays.len());
+        let mut names = Vec::with_capacity(grays.len());
+        for (k, g) in grays.into_iter().enumerate() {
+            let (w, h, t) = (g.width as usize, g.height as usize, g.log_time_ns);
+            let f = Image::from_vec(w, h, g.data)?;
+            if let Some(first) = frames.first()
+                && first.size() != f.size()
+            {
+                bail!(
+                    "{topic} frame {k} (log time {t} ns) is {w}x{h}, but the first is {}x{}: all frames must have the same size",
+                    first.width(),
+                    first.height()
+                );
+            }
+            frames.push(f);
+            names.push(PathBuf::from(format!("frame_{k:05}.png")));
+        }
+        Ok((names, frames))
+    }
+}
+
 /// Stabilize FRAME... into DIR (same file names).
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Input frames (PNG or PNM, read as 8-bit grey), or one folder holding them.
-    #[arg(required = true)]
-    pub frames: Vec<PathBuf>,
+    /// The frames.
+    #[command(flatten)]
+    pub input: FrameInput,
     /// Output folder for the stabilized frames.
     #[arg(long)]
     pub out: PathBuf,
@@ -94,8 +156,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let (k, v) = split_set(s)?;
         params.set(k, v)?;
     }
-    let paths = expand_frames(&args.frames)?;
-    let frames = read_sequence(&paths, 2, "stabilize")?;
+    let (paths, frames) = args.input.load(2, "stabilize")?;
     let (w, h) = frames[0].size();
     let mut stab = Stabilizer::new(params)?;
     let mut outs: Vec<Image<u8>> = (0..frames.len()).map(|_| Image::new(w, h)).collect();
