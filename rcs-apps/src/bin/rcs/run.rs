@@ -331,7 +331,8 @@ pub fn decoders() -> Decoders {
 
 /// Starts recording `h` into `path` (simulated runs: wait for the writer rather than
 /// drop, chunks bounded in log time so equal runs give equal bytes; real time: drop
-/// when full and count, chunks flushed every 250 ms of wall time).
+/// when full and count, chunks flushed every 250 ms of wall time, zstd compressing on a
+/// worker thread of its own so the writer thread only serializes).
 pub fn start_recording(
     h: &Hierarchy,
     path: &Path,
@@ -342,6 +343,7 @@ pub fn start_recording(
     let simulated = clock_mode != "real_time";
     let config = RecorderConfig {
         compression,
+        compression_threads: u32::from(!simulated && compression == Compression::Zstd),
         when_full: if simulated {
             WhenFull::Wait
         } else {
