@@ -190,3 +190,58 @@ fn replaying_a_recorded_run_reproduces_its_outputs() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn a_channel_a_lower_level_wrote_is_fed_after_its_step() -> anyhow::Result<()> {
+    use rcs_log::replay::{Decoders, replay};
+    // Recorded: a servo counter (1 kHz) relayed at 50 ms by the prim level, which runs
+    // before servo in each step and so sees the count of the step before.
+    let full = || {
+        HierarchyConfig::new("full")
+            .level(Level::Servo, PeriodSpec::Millis(1.0))
+            .level(Level::Prim, PeriodSpec::Millis(50.0))
+            .node(NodeConfig::kind("s", "counter", Level::Servo).wire("out", "s"))
+            .node(
+                NodeConfig::kind("relay", "relay_u64", Level::Prim)
+                    .wire("in", "s")
+                    .wire("out", "est"),
+            )
+            .build(&Registry::with_builtins())
+            .unwrap()
+    };
+    let prim_only = || {
+        HierarchyConfig::new("prim")
+            .level(Level::Prim, PeriodSpec::Millis(50.0))
+            .node(
+                NodeConfig::kind("relay", "relay_u64", Level::Prim)
+                    .wire("in", "s")
+                    .wire("out", "est"),
+            )
+            .external("s")
+            .build(&Registry::with_builtins())
+            .unwrap()
+    };
+    let dir = tempfile::tempdir()?;
+    let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+    let h = full();
+    let rec = start(&h, &a)?;
+    let mut sim = SimExecutor::new(h);
+    sim.run_for(Duration::from_secs(1));
+    rec.finish()?;
+    let log_a = read_messages(&a, ReadLimits::default())?;
+    let h = prim_only();
+    let rec = start(&h, &b)?;
+    let mut sim = SimExecutor::new(h);
+    let r = replay(&log_a, &mut sim, &[], &Decoders::with_builtins())?;
+    assert_eq!(r.fed, vec![("/s".to_string(), "s".to_string())]);
+    rec.finish()?;
+    let first: u64 = serde_json::from_slice(&log_a.messages_on("/est").next().unwrap().data)?;
+    assert_eq!(first, 50, "prim at 50 ms saw the count of the 49 ms step");
+    assert_eq!(
+        rcs_log::diff_topics(&a, &b, &[], &["/est"], ReadLimits::default())?,
+        rcs_log::DiffOutcome::Identical {
+            messages: log_a.messages_on("/est").count() as u64
+        }
+    );
+    Ok(())
+}
