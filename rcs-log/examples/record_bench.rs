@@ -12,6 +12,10 @@
 //! the JSON the writer produced (base64 images), `file_mb_s` the compressed file.
 //! `input_mb_per_writer_cpu_s` divides the input by the writer thread's CPU time: the
 //! rate one free core sustains, the figure to trust on a shared, loaded machine.
+//! `input_mb_per_recorder_cpu_s` divides it by the CPU time of every thread but the
+//! producer (the writer plus zstd's workers with `--threads N`): the honest figure when
+//! compression runs on worker threads. In `paced_rate` with drops, input counts the
+//! dropped messages too.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -81,6 +85,21 @@ struct Axis {
     cycle: u64,
 }
 
+/// CPU seconds (user + system) of the process or, with `thread`, of the calling thread
+/// (Linux `/proc`; `None` elsewhere).
+fn cpu_seconds(thread: bool) -> Option<f64> {
+    let p = if thread {
+        "/proc/thread-self/stat"
+    } else {
+        "/proc/self/stat"
+    };
+    let s = std::fs::read_to_string(p).ok()?;
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 /// Run for `secs` at `period` per cycle (None: capacity mode). Prints a JSON line.
 fn run(name: &str, comp: Compression, threads: u32, period: Option<Duration>, secs: f64) {
     let frames = frames();
@@ -97,6 +116,7 @@ fn run(name: &str, comp: Compression, threads: u32, period: Option<Duration>, se
     })
     .expect("json")
     .len() as u64;
+    let (proc0, main0) = (cpu_seconds(false), cpu_seconds(true));
     let t0 = Instant::now();
     let mut cycles = 0u64;
     let mut input = 0u64;
@@ -155,6 +175,11 @@ fn run(name: &str, comp: Compression, threads: u32, period: Option<Duration>, se
     let pushed_s = t0.elapsed().as_secs_f64();
     let report = rec.finish().expect("finish");
     let total_s = t0.elapsed().as_secs_f64();
+    // Everything but the producing (main) thread: the writer and zstd's workers.
+    let recorder_cpu = match (proc0, main0, cpu_seconds(false), cpu_seconds(true)) {
+        (Some(p0), Some(m0), Some(p1), Some(m1)) => Some((p1 - p0) - (m1 - m0)),
+        _ => None,
+    };
     // In capacity mode the refused pushes were retried, so count only paced drops.
     let drops = report.total_dropped() - if period.is_none() { retries } else { 0 };
     let mb = |b: u64, s: f64| b as f64 / 1e6 / s;
@@ -174,6 +199,8 @@ fn run(name: &str, comp: Compression, threads: u32, period: Option<Duration>, se
             "written": report.total_written(),
             "writer_cpu_s": report.writer_cpu_seconds,
             "input_mb_per_writer_cpu_s": report.writer_cpu_seconds.map(|c| mb(input, c)),
+            "recorder_cpu_s": recorder_cpu,
+            "input_mb_per_recorder_cpu_s": recorder_cpu.map(|c| mb(input, c)),
         })
     );
     let _ = std::fs::remove_dir_all(&dir);
