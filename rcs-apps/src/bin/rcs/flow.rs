@@ -18,7 +18,8 @@ use rcs_vision::{eval, flo, picture};
 
 const LONG_ABOUT: &str = "\
 Computes the optical flow of one frame of an image sequence (PNG, PGM or PPM files, or
-folders of them, in time order; colour is converted to grey) and optionally compares it
+folders of them, in time order, or an image topic of an MCAP log with --mcap FILE --topic T;
+colour is converted to grey) and optionally compares it
 with ground truth, saves it as Middlebury .flo and as a colour-wheel picture, and times it.
 
 The reported flow is that of frame N = --reference (0-based; default: the second-to-last

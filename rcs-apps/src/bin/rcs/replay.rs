@@ -28,8 +28,25 @@ use serde::Serialize;
 
 use crate::run::{RecordSummary, decoders, load, parse_compression_arg, registry_with};
 
+const LONG_ABOUT: &str = "\
+What is fed: every entry of the replayed hierarchy declared external (no node of it writes
+the entry: the sensor it does not run) that has a channel /ENTRY in the log, plus each
+--map TOPIC=ENTRY (a ROS 2 bag's or Foxglove camera, say). Each message is written at its
+log time (a foreign log's clock is shifted to start at 0), before the step at that time,
+or after it when the log says a node of a lower level than all of the replayed
+hierarchy's wrote it (so the replayed nodes see it in the cycle they saw it when
+recorded). The run lasts until the log's last message. Without --hierarchy the text
+stored in the log is replayed: nothing is external then, and the recorded simulation is
+re-run, which reproduces it (`rcs log diff LOG OUT` exits 0).
+
+Example, the indoor demo's camera through its flow node alone:
+  rcs run examples/indoor_avoidance.ron --sim --duration 60s --record indoor.mcap
+  rcs replay indoor.mcap --hierarchy rcs-log/examples/indoor_divergence_replay.ron --record out.mcap --json
+  rcs log diff indoor.mcap out.mcap --only /flow --only /divergence";
+
 /// Replay a log through a hierarchy.
 #[derive(clap::Args, Debug)]
+#[command(after_long_help = LONG_ABOUT)]
 pub struct Args {
     /// The log to replay.
     pub log: PathBuf,
