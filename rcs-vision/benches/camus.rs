@@ -1,5 +1,9 @@
 //! Camus flow speed at the sizes of the issue: 64x64 (the paper's), 316x252 (Yosemite),
 //! 640x480. Single thread. Run with `cargo bench -p rcs-vision --bench camus`.
+//!
+//! On a loaded machine set `RCS_BENCH_CPU=1` to time this thread's CPU time (Linux
+//! `/proc/thread-self/schedstat`, scheduler-tick resolution: use long samples, e.g.
+//! `-- --sample-size 10 --measurement-time 20`) instead of the wall clock.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rcs_vision::Flow;
@@ -7,6 +11,26 @@ use rcs_vision::camus::{Camus, CamusParams};
 use rcs_vision::image::Image;
 use rcs_vision::synthetic::{Affine2, SyntheticSequence, Texture};
 use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+/// This thread's CPU time in nanoseconds, when the system tells it.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// Times `iters` runs of `f` by the wall clock, or by CPU time with `RCS_BENCH_CPU` set.
+fn timed(iters: u64, mut f: impl FnMut()) -> Duration {
+    let cpu = std::env::var_os("RCS_BENCH_CPU").is_some();
+    let (t0, c0) = (Instant::now(), thread_cpu_ns().filter(|_| cpu));
+    for _ in 0..iters {
+        f();
+    }
+    match (c0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => Duration::from_nanos(b.saturating_sub(a)),
+        _ => t0.elapsed(),
+    }
+}
 
 fn frames(w: usize, h: usize, n: usize) -> Vec<Image<u8>> {
     let seq = SyntheticSequence::new(Texture::standard(7), Affine2::translation(0.4, 0.2), w, h);
@@ -27,11 +51,13 @@ fn bench(c: &mut Criterion) {
         let current = fr[depth].view();
         group.throughput(Throughput::Elements(1));
         group.bench_function(format!("{w}x{h}_S{depth}_7x7_3x3"), |b| {
-            b.iter(|| {
-                camus
-                    .compute(black_box(&current), black_box(&past), &mut out)
-                    .expect("same-size frames");
-                black_box(&out);
+            b.iter_custom(|iters| {
+                timed(iters, || {
+                    camus
+                        .compute(black_box(&current), black_box(&past), &mut out)
+                        .expect("same-size frames");
+                    black_box(&out);
+                })
             })
         });
     }

@@ -61,6 +61,12 @@ use crate::error::{Result, VisionError};
 use crate::flow::Flow;
 use crate::image::{Image, ImageView};
 
+mod estimate;
+mod sad;
+
+use estimate::{Limits, RowOut};
+use sad::{FrameSet, Geometry, RowWinner};
+
 /// Largest temporal depth (number of past frames searched).
 pub const MAX_TEMPORAL_DEPTH: usize = 10;
 /// Largest spatial search radius.
@@ -221,9 +227,10 @@ pub struct Camus {
     count: usize,
     small: Image<u8>,
     colsum: Vec<u16>,
-    boxes: Vec<u16>,
+    /// Per strip row: best SAD, delay and grid SADs of each column (see `sad::RowWinner`).
     best: Vec<u16>,
-    best_map: Vec<u16>,
+    delay: Vec<u16>,
+    grid: Vec<u16>,
     confidence: Image<f32>,
 }
 
@@ -246,9 +253,9 @@ impl Camus {
             count: 0,
             small: Image::new(0, 0),
             colsum: Vec::new(),
-            boxes: Vec::new(),
             best: Vec::new(),
-            best_map: Vec::new(),
+            delay: Vec::new(),
+            grid: Vec::new(),
             confidence: Image::new(0, 0),
         })
     }
@@ -285,20 +292,20 @@ impl Camus {
             return;
         }
         let p = &self.params;
-        let maps = p.temporal_depth * (2 * p.search_radius + 1).pow(2);
         self.width = width;
         self.height = height;
         self.pad = p.patch_size / 2 + p.search_radius;
         self.padded_width = width + 2 * self.pad;
         self.padded_height = height + 2 * self.pad;
-        let n = self.padded_width * self.padded_height;
+        let n = self.padded_width * self.padded_height + sad::FRAME_SLACK;
         self.ring = vec![vec![0u8; n]; p.temporal_depth + 1];
         self.head = 0;
         self.count = 0;
-        self.colsum = vec![0; maps * (STRIP_WIDTH + p.patch_size - 1)];
-        self.boxes = vec![0; maps * STRIP_WIDTH];
+        let geo = self.geometry();
+        self.colsum = vec![0; geo.colsum_len()];
         self.best = vec![0; STRIP_WIDTH];
-        self.best_map = vec![0; STRIP_WIDTH];
+        self.delay = vec![0; STRIP_WIDTH];
+        self.grid = vec![0; geo.offsets * STRIP_WIDTH];
         self.confidence.resize(width, height);
     }
 
@@ -402,87 +409,95 @@ impl Camus {
         (self.head + n - age) % n
     }
 
+    fn geometry(&self) -> Geometry {
+        let p = &self.params;
+        Geometry::new(
+            self.padded_width,
+            p.patch_size,
+            p.search_radius,
+            p.temporal_depth,
+            STRIP_WIDTH,
+        )
+    }
+
     fn run(&mut self, out: &mut Flow, scale: f32) {
+        self.run_with(out, scale, Kernel::Fast);
+    }
+
+    fn run_with(&mut self, out: &mut Flow, scale: f32, kernel: Kernel) {
         let (w, h) = (self.width, self.height);
         out.resize(w, h);
-        let p = self.params.clone();
-        let side = 2 * p.search_radius + 1;
-        let offsets = side * side;
-        let max_sad = (p.max_mean_abs_diff * (p.patch_size * p.patch_size) as f32).min(65535.0);
-        let ages: [usize; MAX_TEMPORAL_DEPTH + 1] = std::array::from_fn(|a| {
-            if a <= p.temporal_depth {
-                self.slot_of_age(a)
-            } else {
-                0
-            }
-        });
-        let geo = Geometry {
-            pw: self.padded_width,
-            patch: p.patch_size,
-            r: p.search_radius,
-            depth: p.temporal_depth,
-            side,
-            offsets,
+        let p = &self.params;
+        let max_sad = p.max_mean_abs_diff * (p.patch_size * p.patch_size) as f32;
+        let min_conf = p.min_confidence;
+        let depth = p.temporal_depth;
+        let ages: [usize; MAX_TEMPORAL_DEPTH + 1] =
+            std::array::from_fn(|a| if a <= depth { self.slot_of_age(a) } else { 0 });
+        let geo = self.geometry();
+        let limits = Limits {
+            max_sad,
+            min_conf,
+            scale,
+        };
+        let frames = FrameSet {
+            ring: &self.ring,
+            ages: &ages,
         };
         let mut x0 = 0;
         while x0 < w {
             let sw = STRIP_WIDTH.min(w - x0);
             for y in 0..h {
-                {
-                    let frames = FrameSet {
-                        ring: &self.ring,
-                        ages: &ages,
-                    };
-                    sums_row(
-                        &geo,
-                        &frames,
-                        x0,
-                        sw,
-                        y,
-                        &mut self.colsum,
-                        &mut self.boxes,
-                        &mut self.best[..sw],
-                        &mut self.best_map[..sw],
-                    );
-                }
-                for j in 0..sw {
-                    let x = x0 + j;
-                    let best = self.best[j];
-                    let m = usize::from(self.best_map[j]);
-                    let (est, conf) = refine(&geo, &self.boxes, sw, j, m);
-                    self.confidence.set(x, y, conf);
-                    if f32::from(best) > max_sad || conf < p.min_confidence {
-                        out.set_invalid(x, y);
-                    } else {
-                        out.set(x, y, est.0 * scale, est.1 * scale);
+                let mut win = RowWinner {
+                    best: &mut self.best,
+                    delay: &mut self.delay,
+                    grid: &mut self.grid,
+                    strip: STRIP_WIDTH,
+                };
+                match kernel {
+                    Kernel::Fast => {
+                        sad::row_fast(&geo, &frames, x0, sw, y, &mut self.colsum, &mut win)
+                    }
+                    #[cfg(test)]
+                    Kernel::Generic => {
+                        sad::row_generic(&geo, &frames, x0, sw, y, &mut self.colsum, &mut win)
+                    }
+                    #[cfg(test)]
+                    Kernel::Reference => {
+                        let mut g = [0u16; 25];
+                        for j in 0..sw {
+                            let (b, d) = sad::pixel_reference(&geo, &frames, x0 + j, y, &mut g);
+                            win.best[j] = b;
+                            win.delay[j] = d;
+                            for (oi, &s) in g[..geo.offsets].iter().enumerate() {
+                                win.grid[oi * STRIP_WIDTH + j] = s;
+                            }
+                        }
                     }
                 }
+                let row = RowOut {
+                    u: &mut out.u.row_mut(y)[x0..x0 + sw],
+                    v: &mut out.v.row_mut(y)[x0..x0 + sw],
+                    valid: &mut out.valid.row_mut(y)[x0..x0 + sw],
+                    conf: &mut self.confidence.row_mut(y)[x0..x0 + sw],
+                };
+                estimate::estimate_row(geo.side, &win, sw, limits, row);
             }
             x0 += sw;
         }
     }
 }
 
-#[derive(Clone, Copy, Debug)]
-struct Geometry {
-    pw: usize,
-    patch: usize,
-    r: usize,
-    depth: usize,
-    side: usize,
-    offsets: usize,
-}
-
-struct FrameSet<'a> {
-    ring: &'a [Vec<u8>],
-    ages: &'a [usize; MAX_TEMPORAL_DEPTH + 1],
-}
-
-impl FrameSet<'_> {
-    #[inline(always)]
-    fn frame(&self, age: usize) -> &[u8] {
-        &self.ring[self.ages[age]]
-    }
+/// Which SAD implementation [`Camus::run_with`] uses (the others only in tests).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Kernel {
+    /// [`sad::row_fast`], with run-time CPU dispatch.
+    Fast,
+    /// [`sad::row_generic`] (baseline instruction set).
+    #[cfg(test)]
+    Generic,
+    /// [`sad::pixel_reference`].
+    #[cfg(test)]
+    Reference,
 }
 
 /// Copies `src` into a padded buffer (`pad` replicated pixels on each side).
@@ -524,168 +539,101 @@ pub fn box_downsample(src: &ImageView<'_, u8>, s: usize, dst: &mut Image<u8>) {
     }
 }
 
-/// Computes, for output row `y` of the strip starting at `x0` (width `sw`), the SAD of
-/// every (delay, offset) map into `boxes[m * STRIP_WIDTH + j]`, updating the running
-/// column sums `colsum`, then the best SAD and map of each column.
-#[allow(unsafe_code, clippy::too_many_arguments)]
-fn sums_row(
-    g: &Geometry,
-    f: &FrameSet<'_>,
-    x0: usize,
-    sw: usize,
-    y: usize,
-    colsum: &mut [u16],
-    boxes: &mut [u16],
-    best: &mut [u16],
-    best_map: &mut [u16],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: `sums_row_avx2` only requires the AVX2 instruction set, and the
-            // CPU has just been checked to support it. It is the same safe code as
-            // `sums_row_generic` compiled with 256-bit vectors (about 2x faster; see
-            // benches/camus.rs).
-            unsafe { sums_row_avx2(g, f, x0, sw, y, colsum, boxes, best, best_map) };
-            return;
+/// Sub-pixel displacement from the grid of SADs at the winning delay.
+///
+/// Per axis, the profile is the smallest SAD of each grid column (for x; of each row for
+/// y), so an offset of the other axis does not shift the fit. With the minimum inside
+/// the grid, an equiangular (V) fit of it and its two neighbours. With the minimum on the
+/// edge of the grid (`|d| = r`) only the inner neighbour is on the far side: a V through
+/// the three outermost samples (the slope taken from the arm holding two of them) says
+/// whether the displacement falls short of or beyond `d`, and the one-sided V with a zero
+/// floor gives how far (the two nearest samples alone, as the SAD of a patch grows more
+/// slowly than linearly at larger displacements).
+///
+/// This scalar form is the definition; `estimate.rs` computes the same for 16 columns at
+/// once (tested against it).
+#[cfg(test)]
+#[derive(Clone, Copy, Debug)]
+struct GridFit {
+    r: usize,
+    side: usize,
+    n: usize,
+}
+
+#[cfg(test)]
+impl GridFit {
+    fn new(r: usize) -> Self {
+        let side = 2 * r + 1;
+        Self {
+            r,
+            side,
+            n: side * side,
         }
     }
-    sums_row_generic(g, f, x0, sw, y, colsum, boxes, best, best_map);
-}
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn sums_row_avx2(
-    g: &Geometry,
-    f: &FrameSet<'_>,
-    x0: usize,
-    sw: usize,
-    y: usize,
-    colsum: &mut [u16],
-    boxes: &mut [u16],
-    best: &mut [u16],
-    best_map: &mut [u16],
-) {
-    sums_row_generic(g, f, x0, sw, y, colsum, boxes, best, best_map);
-}
-
-#[inline(always)]
-fn add_abs_diff(col: &mut [u16], cur: &[u8], prev: &[u8]) {
-    for ((c, &a), &b) in col.iter_mut().zip(cur).zip(prev) {
-        *c += u16::from(a.abs_diff(b));
+    /// `(dx, dy, confidence)` from the grid SADs `g` (row-major, dy outer).
+    #[inline]
+    fn displacement(&self, g: &[f32]) -> (f32, f32, f32) {
+        let (side, n) = (self.side, self.n);
+        let g = &g[..n];
+        let mut fx = [f32::INFINITY; 2 * MAX_SEARCH_RADIUS + 1];
+        let mut fy = [f32::INFINITY; 2 * MAX_SEARCH_RADIUS + 1];
+        let mut sum = 0.0f32;
+        for (i, &s) in g.iter().enumerate() {
+            let (ix, iy) = (i % side, i / side);
+            fx[ix] = fx[ix].min(s);
+            fy[iy] = fy[iy].min(s);
+            sum += s;
+        }
+        let best = fx[..side].iter().copied().fold(f32::INFINITY, f32::min);
+        let mean = sum / n as f32;
+        let conf = if mean > 0.0 {
+            ((mean - best) / mean).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (self.axis(&fx[..side]), self.axis(&fy[..side]), conf)
     }
-}
 
-#[inline(always)]
-fn update_abs_diff(
-    col: &mut [u16],
-    cur_in: &[u8],
-    prev_in: &[u8],
-    cur_out: &[u8],
-    prev_out: &[u8],
-) {
-    let n = col.len();
-    let (cur_in, prev_in, cur_out, prev_out) =
-        (&cur_in[..n], &prev_in[..n], &cur_out[..n], &prev_out[..n]);
-    for i in 0..n {
-        col[i] = col[i] + u16::from(cur_in[i].abs_diff(prev_in[i]))
-            - u16::from(cur_out[i].abs_diff(prev_out[i]));
-    }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn sums_row_generic(
-    g: &Geometry,
-    f: &FrameSet<'_>,
-    x0: usize,
-    sw: usize,
-    y: usize,
-    colsum: &mut [u16],
-    boxes: &mut [u16],
-    best: &mut [u16],
-    best_map: &mut [u16],
-) {
-    let patch = g.patch;
-    let r = g.r;
-    let cw = sw + patch - 1;
-    let cstride = STRIP_WIDTH + patch - 1;
-    let pw = g.pw;
-    let cur = f.frame(0);
-    // Padded column of colsum column 0, for zero offset.
-    let cx = x0 + r;
-    for k in 1..=g.depth {
-        let prev = f.frame(k);
-        for oi in 0..g.offsets {
-            let dx = (oi % g.side) as isize - r as isize;
-            let dy = (oi / g.side) as isize - r as isize;
-            let m = (k - 1) * g.offsets + oi;
-            let col = &mut colsum[m * cstride..m * cstride + cw];
-            let px = (cx as isize - dx) as usize;
-            if y == 0 {
-                col.fill(0);
-                for j in 0..patch {
-                    let yy = r + j;
-                    let py = (yy as isize - dy) as usize;
-                    add_abs_diff(
-                        col,
-                        &cur[yy * pw + cx..yy * pw + cx + cw],
-                        &prev[py * pw + px..py * pw + px + cw],
-                    );
-                }
-            } else {
-                let yin = y + r + patch - 1;
-                let yout = y - 1 + r;
-                let pin = (yin as isize - dy) as usize;
-                let pout = (yout as isize - dy) as usize;
-                update_abs_diff(
-                    col,
-                    &cur[yin * pw + cx..yin * pw + cx + cw],
-                    &prev[pin * pw + px..pin * pw + px + cw],
-                    &cur[yout * pw + cx..yout * pw + cx + cw],
-                    &prev[pout * pw + px..pout * pw + px + cw],
-                );
-            }
-            let col = &colsum[m * cstride..m * cstride + cw];
-            let out = &mut boxes[m * STRIP_WIDTH..m * STRIP_WIDTH + sw];
-            out.copy_from_slice(&col[..sw]);
-            for i in 1..patch {
-                for (o, &c) in out.iter_mut().zip(&col[i..i + sw]) {
-                    *o += c;
-                }
+    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`.
+    #[inline]
+    fn axis(&self, f: &[f32]) -> f32 {
+        let r = self.r;
+        let mut w = 0;
+        for (i, &v) in f.iter().enumerate() {
+            if v < f[w] {
+                w = i;
             }
         }
-    }
-    argmin_row(g.depth * g.offsets, sw, boxes, best, best_map);
-}
-
-/// For each column, the smallest SAD over all maps and the first map reaching it (maps
-/// are ordered by delay, then offset, so ties go to the shortest delay).
-#[inline(always)]
-fn argmin_row(maps: usize, sw: usize, boxes: &[u16], best: &mut [u16], best_map: &mut [u16]) {
-    let best = &mut best[..sw];
-    let best_map = &mut best_map[..sw];
-    best.fill(u16::MAX);
-    best_map.fill(0);
-    for m in 0..maps {
-        let row = &boxes[m * STRIP_WIDTH..m * STRIP_WIDTH + sw];
-        let mu = m as u16;
-        // Branch-free select (all-ones mask where this map is strictly better), so the
-        // loop vectorizes.
-        for j in 0..sw {
-            let s = row[j];
-            let b = best[j];
-            let mask = 0u16.wrapping_sub(u16::from(s < b));
-            best[j] = b.min(s);
-            best_map[j] = (best_map[j] & !mask) | (mu & mask);
+        let d = w as f32 - r as f32;
+        let s0 = f[w];
+        if w > 0 && w < 2 * r {
+            return d + v_fit(f[w - 1], s0, f[w + 1]);
         }
+        // On the edge: `dir` points outwards, `inner` is the neighbour inside.
+        let (dir, inner, far) = if w == 0 {
+            (-1.0, f[1], f[2])
+        } else {
+            (1.0, f[w - 1], f[w - 2])
+        };
+        if s0 <= 0.0 || inner <= s0 {
+            return d;
+        }
+        // V through (far, inner, s0) at outward positions -1, 0, 1 from the inner sample.
+        let slope = far - inner;
+        let beyond = slope > 0.0 && inner - s0 >= slope;
+        let res = if beyond {
+            s0 / (inner - s0)
+        } else {
+            -s0 / (inner + s0)
+        };
+        d + dir * res.clamp(-0.5, 0.5)
     }
 }
 
 /// Equiangular (V) fit of three equally spaced samples with the middle one smallest:
 /// the offset of the minimum from the middle sample, in -0.5..=0.5 (0 for an exact match).
-#[inline]
+#[cfg(test)]
 fn v_fit(minus: f32, mid: f32, plus: f32) -> f32 {
     let denom = 2.0 * (minus.max(plus) - mid);
     if mid > 0.0 && denom > 0.0 {
@@ -693,70 +641,6 @@ fn v_fit(minus: f32, mid: f32, plus: f32) -> f32 {
     } else {
         0.0
     }
-}
-
-/// Sub-pixel velocity and confidence of column `j` whose best map is `m`.
-#[inline]
-fn refine(g: &Geometry, boxes: &[u16], sw: usize, j: usize, m: usize) -> ((f32, f32), f32) {
-    debug_assert!(j < sw);
-    let k = m / g.offsets + 1;
-    let oi = m % g.offsets;
-    let r = g.r as isize;
-    let dx = (oi % g.side) as isize - r;
-    let dy = (oi / g.side) as isize - r;
-    let sad = |k: usize, dx: isize, dy: isize| -> f32 {
-        let oi = ((dy + r) as usize) * g.side + (dx + r) as usize;
-        f32::from(boxes[((k - 1) * g.offsets + oi) * STRIP_WIDTH + j])
-    };
-    let s0 = sad(k, dx, dy);
-    // Confidence over the search grid at delay k.
-    let mut sum = 0.0f32;
-    for oy in -r..=r {
-        for ox in -r..=r {
-            sum += sad(k, ox, oy);
-        }
-    }
-    let mean = sum / g.offsets as f32;
-    let conf = if mean > 0.0 { (mean - s0) / mean } else { 0.0 };
-    // Does the true displacement along an axis at delay k fall short of d (a better
-    // match one frame later, whatever the other axis does)?
-    let best_at = |k: usize, along_x: bool, d: isize| -> f32 {
-        let mut b = f32::INFINITY;
-        for o in -r..=r {
-            let s = if along_x { sad(k, d, o) } else { sad(k, o, d) };
-            b = b.min(s);
-        }
-        b
-    };
-    let short = |along_x: bool, d: isize| -> bool {
-        if k >= g.depth || k <= 1 {
-            return true;
-        }
-        best_at(k + 1, along_x, d) < best_at(k - 1, along_x, d)
-    };
-    let axis = |d: isize, along_x: bool, at: &dyn Fn(isize) -> f32| -> f32 {
-        if d.abs() < r {
-            d as f32 + v_fit(at(d - 1), s0, at(d + 1))
-        } else {
-            // V model with the minimum between the inner sample and d (short) or
-            // beyond d (long).
-            let sgn = d.signum() as f32;
-            let inner = at(d - d.signum());
-            if inner <= s0 || s0 <= 0.0 {
-                return d as f32;
-            }
-            let res = if short(along_x, d) {
-                -s0 / (inner + s0)
-            } else {
-                s0 / (inner - s0)
-            };
-            d as f32 + sgn * res.clamp(-0.5, 0.5)
-        }
-    };
-    let ux = axis(dx, true, &|x| sad(k, x, dy));
-    let uy = axis(dy, false, &|y| sad(k, dx, y));
-    let kf = k as f32;
-    ((ux / kf, uy / kf), conf.clamp(0.0, 1.0))
 }
 
 #[cfg(test)]
@@ -852,6 +736,133 @@ mod tests {
         assert!(e.to_string().contains("t-2"), "{e}");
         let empty = Image::<u8>::new(0, 3);
         assert!(c.push(&empty.view(), &mut out).is_err());
+    }
+
+    /// Random frames, the fast SAD search (dispatched and baseline) against direct sums.
+    fn compare_kernels(w: usize, h: usize, params: CamusParams, seed: u64) {
+        use crate::synthetic::SplitMix64;
+        let mut rng = SplitMix64::new(seed);
+        let depth = params.temporal_depth;
+        // Smooth-ish random frames (a random walk in x) so matches are not all ties.
+        let frames: Vec<Image<u8>> = (0..=depth)
+            .map(|_| {
+                let mut acc = 128i32;
+                Image::from_fn(w, h, |_, _| {
+                    acc = (acc + (rng.next_u64() % 41) as i32 - 20).clamp(0, 255);
+                    acc as u8
+                })
+            })
+            .collect();
+        let past: Vec<_> = frames[..depth].iter().rev().map(|f| f.view()).collect();
+        let mut c = Camus::new(params).unwrap();
+        let mut fast = Flow::new(0, 0);
+        c.compute(&frames[depth].view(), &past, &mut fast).unwrap();
+        let fast_conf = c.confidence().clone();
+        for kernel in [Kernel::Generic, Kernel::Reference] {
+            let mut other = Flow::new(0, 0);
+            c.run_with(&mut other, 1.0, kernel);
+            assert_eq!(fast, other, "{w}x{h} {kernel:?} {:?}", c.params());
+            assert_eq!(&fast_conf, c.confidence(), "{w}x{h} {kernel:?}");
+        }
+    }
+
+    #[test]
+    fn lane_estimator_matches_the_scalar_fit() {
+        use crate::synthetic::SplitMix64;
+        let mut rng = SplitMix64::new(7);
+        for r in 1..=MAX_SEARCH_RADIUS {
+            let fit = GridFit::new(r);
+            let n = fit.n;
+            for sw in [1, 5, 16, 33, 64] {
+                let mut grid = vec![0u16; n * STRIP_WIDTH];
+                let mut delay = vec![0u16; STRIP_WIDTH];
+                let mut best = vec![0u16; STRIP_WIDTH];
+                for j in 0..STRIP_WIDTH {
+                    delay[j] = 1 + (rng.next_u64() % 10) as u16;
+                    // Small values make ties and zeros common.
+                    let range = [3, 50, 3000][(rng.next_u64() % 3) as usize];
+                    for oi in 0..n {
+                        grid[oi * STRIP_WIDTH + j] = (rng.next_u64() % range) as u16;
+                    }
+                }
+                let win = RowWinner {
+                    best: &mut best,
+                    delay: &mut delay,
+                    grid: &mut grid,
+                    strip: STRIP_WIDTH,
+                };
+                let lim = Limits {
+                    max_sad: 1000.0,
+                    min_conf: 0.1,
+                    scale: 2.0,
+                };
+                for generic in [false, true] {
+                    let (mut u, mut v, mut valid, mut conf) =
+                        (vec![9.0; sw], vec![9.0; sw], vec![9; sw], vec![9.0; sw]);
+                    let out = RowOut {
+                        u: &mut u,
+                        v: &mut v,
+                        valid: &mut valid,
+                        conf: &mut conf,
+                    };
+                    if generic {
+                        estimate::estimate_generic(fit.side, &win, sw, lim, out);
+                    } else {
+                        estimate::estimate_row(fit.side, &win, sw, lim, out);
+                    }
+                    for j in 0..sw {
+                        let g: Vec<f32> = (0..n)
+                            .map(|oi| f32::from(win.grid[oi * STRIP_WIDTH + j]))
+                            .collect();
+                        let (dx, dy, c) = fit.displacement(&g);
+                        let b = g.iter().copied().fold(f32::INFINITY, f32::min);
+                        let ok = !(b > lim.max_sad || c < lim.min_conf);
+                        let k = f32::from(win.delay[j]);
+                        assert_eq!(conf[j], c, "r {r} column {j}: {g:?}");
+                        assert_eq!(valid[j], u8::from(ok), "r {r} column {j}: {g:?}");
+                        if ok {
+                            assert_eq!(
+                                (u[j], v[j]),
+                                (dx / k * 2.0, dy / k * 2.0),
+                                "r {r} column {j}: {g:?}"
+                            );
+                        } else {
+                            assert_eq!((u[j], v[j]), (0.0, 0.0));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fast_kernels_match_the_direct_sums() {
+        let sizes = [
+            (1, 1),
+            (1, 9),
+            (9, 1),
+            (17, 5),
+            (63, 3),
+            (64, 4),
+            (65, 7),
+            (130, 3),
+        ];
+        for (i, &(w, h)) in sizes.iter().enumerate() {
+            compare_kernels(w, h, CamusParams::default(), i as u64);
+        }
+        for (i, (patch, r, depth)) in [(3, 1, 1), (5, 2, 3), (15, 2, 2), (9, 1, 10)]
+            .into_iter()
+            .enumerate()
+        {
+            let params = CamusParams {
+                patch_size: patch,
+                search_radius: r,
+                temporal_depth: depth,
+                ..CamusParams::default()
+            };
+            compare_kernels(37, 6, params.clone(), 100 + i as u64);
+            compare_kernels(1, 4, params, 200 + i as u64);
+        }
     }
 
     #[test]

@@ -68,10 +68,10 @@ fn axis_translations_from_a_tenth_to_one_pixel_per_frame_have_aae_below_5_degree
 }
 
 /// Oblique motions are harder for a 3x3 search: one delay cannot bring both components
-/// near whole pixels, so the direction stays partly quantized (a known limit of Camus's
-/// method; measured worst case about 13 degrees).
+/// near whole pixels, so the sub-pixel fit has to work on both axes (measured worst case
+/// about 9 degrees, mean about 4; the goal of 5 for every case is not reached yet).
 #[test]
 fn oblique_translations_stay_within_the_quantization_bound() {
-    let worst = worst_aae(&[30.0, 135.0, 210.0]);
-    assert!(worst < 16.0, "worst AAE {worst} deg");
+    let worst = worst_aae(&[30.0, 45.0, 60.0, 135.0, 210.0]);
+    assert!(worst < 10.0, "worst AAE {worst} deg");
 }

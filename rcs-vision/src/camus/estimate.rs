@@ -1,0 +1,173 @@
+//! Lane-parallel sub-pixel estimation of a strip row: [`GridFit`](super::GridFit) (the
+//! scalar definition) computed for [`LANES`] columns at once with selects instead of
+//! branches, so it compiles to vector code.
+
+use super::sad::{LANES, RowWinner};
+
+/// Thresholds and scale of the output.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Limits {
+    /// Largest accepted best SAD.
+    pub max_sad: f32,
+    /// Smallest accepted confidence.
+    pub min_conf: f32,
+    /// Velocity scale (the subsampling factor).
+    pub scale: f32,
+}
+
+/// One output row's slices from the strip's first column (`sw` long).
+pub(super) struct RowOut<'a> {
+    pub u: &'a mut [f32],
+    pub v: &'a mut [f32],
+    pub valid: &'a mut [u8],
+    pub conf: &'a mut [f32],
+}
+
+/// Writes the flow of the `sw` columns of a strip row from their winners.
+#[allow(unsafe_code)]
+pub(super) fn estimate_row(
+    side: usize,
+    win: &RowWinner<'_>,
+    sw: usize,
+    lim: Limits,
+    out: RowOut<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: `estimate_avx2` only requires the AVX2 instruction set, and the CPU
+            // has just been checked to support it. It is the same safe code as
+            // `estimate_generic`, compiled with 256-bit vectors.
+            unsafe { estimate_avx2(side, win, sw, lim, out) };
+            return;
+        }
+    }
+    estimate_generic(side, win, sw, lim, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn estimate_avx2(side: usize, win: &RowWinner<'_>, sw: usize, lim: Limits, out: RowOut<'_>) {
+    estimate_generic(side, win, sw, lim, out);
+}
+
+#[inline(always)]
+pub(super) fn estimate_generic(
+    side: usize,
+    win: &RowWinner<'_>,
+    sw: usize,
+    lim: Limits,
+    out: RowOut<'_>,
+) {
+    match side {
+        3 => rows::<3>(win, sw, lim, out),
+        _ => rows::<5>(win, sw, lim, out),
+    }
+}
+
+#[inline(always)]
+fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: RowOut<'_>) {
+    let n = (SIDE * SIDE) as f32;
+    for c in 0..sw.div_ceil(LANES) {
+        let c0 = c * LANES;
+        let mut fx = [[u16::MAX; LANES]; SIDE];
+        let mut fy = [[u16::MAX; LANES]; SIDE];
+        let mut sum = [0u32; LANES];
+        for (iy, fy) in fy.iter_mut().enumerate() {
+            for (ix, fx) in fx.iter_mut().enumerate() {
+                let at = (iy * SIDE + ix) * win.strip + c0;
+                let g = &win.grid[at..at + LANES];
+                for l in 0..LANES {
+                    fx[l] = fx[l].min(g[l]);
+                    fy[l] = fy[l].min(g[l]);
+                    sum[l] += u32::from(g[l]);
+                }
+            }
+        }
+        let fxf = fx.map(|a| a.map(f32::from));
+        let fyf = fy.map(|a| a.map(f32::from));
+        let ux = axis::<SIDE>(&fxf);
+        let uy = axis::<SIDE>(&fyf);
+        let delay = &win.delay[c0..c0 + LANES];
+        let (mut u, mut v, mut valid, mut conf) =
+            ([0f32; LANES], [0f32; LANES], [0u8; LANES], [0f32; LANES]);
+        for l in 0..LANES {
+            let mut best = fxf[0][l];
+            for f in &fxf[1..] {
+                best = best.min(f[l]);
+            }
+            let mean = sum[l] as f32 / n;
+            let cf = if mean > 0.0 {
+                ((mean - best) / mean).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let ok = !(best > lim.max_sad || cf < lim.min_conf);
+            let k = f32::from(delay[l]);
+            conf[l] = cf;
+            valid[l] = u8::from(ok);
+            u[l] = if ok { ux[l] / k * lim.scale } else { 0.0 };
+            v[l] = if ok { uy[l] / k * lim.scale } else { 0.0 };
+        }
+        let m = LANES.min(sw - c0);
+        out.u[c0..c0 + m].copy_from_slice(&u[..m]);
+        out.v[c0..c0 + m].copy_from_slice(&v[..m]);
+        out.valid[c0..c0 + m].copy_from_slice(&valid[..m]);
+        out.conf[c0..c0 + m].copy_from_slice(&conf[..m]);
+    }
+}
+
+/// [`GridFit::axis`](super::GridFit) for every lane of the profiles `f`.
+#[inline(always)]
+fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> [f32; LANES] {
+    let r = (SIDE / 2) as f32;
+    let last = (SIDE - 1) as f32;
+    let mut out = [0f32; LANES];
+    for l in 0..LANES {
+        let mut s0 = f[0][l];
+        let mut w = 0.0f32;
+        for (i, fi) in f.iter().enumerate().skip(1) {
+            if fi[l] < s0 {
+                s0 = fi[l];
+                w = i as f32;
+            }
+        }
+        let d = w - r;
+        // Inside: the V through the neighbours.
+        let (mut minus, mut plus) = (f[0][l], f[SIDE - 1][l]);
+        for i in 1..SIDE - 1 {
+            if w == i as f32 {
+                minus = f[i - 1][l];
+                plus = f[i + 1][l];
+            }
+        }
+        let denom = 2.0 * (minus.max(plus) - s0);
+        let fit = if s0 > 0.0 && denom > 0.0 {
+            ((minus - plus) / denom).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        let inside = d + fit;
+        // On the edge.
+        let left = w == 0.0;
+        let (dir, inner, far) = if left {
+            (-1.0f32, f[1][l], f[2][l])
+        } else {
+            (1.0f32, f[SIDE - 2][l], f[SIDE - 3][l])
+        };
+        let slope = far - inner;
+        let beyond = slope > 0.0 && inner - s0 >= slope;
+        let res = if beyond {
+            s0 / (inner - s0)
+        } else {
+            -s0 / (inner + s0)
+        };
+        let edge = if s0 <= 0.0 || inner <= s0 {
+            d
+        } else {
+            d + dir * res.clamp(-0.5, 0.5)
+        };
+        out[l] = if left || w == last { edge } else { inside };
+    }
+    out
+}
