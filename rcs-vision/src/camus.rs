@@ -12,17 +12,25 @@
 //!
 //! The SADs are box sums of absolute-difference images: the vertical sums are running
 //! sums (one row added, one row taken off per output row), so their cost does not grow
-//! with the patch; the horizontal sums add `patch_size` shifted rows with SIMD (16 pixels
-//! per instruction under AVX2). Everything is integer (u8 differences, u16 sums) and the
-//! work is done in strips of [`STRIP_WIDTH`] columns so every buffer stays in L1 cache.
+//! with the patch; the horizontal sums add `patch_size` shifted column sums. The minimum
+//! over the maps is fused with the horizontal sums: per chunk of 16 columns only the best
+//! delay and the SADs of its search grid are kept, never the SADs of all maps. Everything
+//! is integer (u8 differences, u16 sums) in fixed-width lane arrays the compiler turns
+//! into vector code (AVX2 when the CPU has it, chosen at run time), in strips of
+//! [`STRIP_WIDTH`] columns so the column sums stay in L1 cache. A direct-summation
+//! reference checks the fast path in the tests.
 //!
 //! # Sub-pixel refinement, confidence, validity
-//! The integer winner is refined per axis by an equiangular (V-shaped) fit of the SADs of
-//! its neighbours in the search grid at the winning delay. On the edge of the grid (the
-//! winner at `|d| = search_radius` on that axis) only one side is known: the distance is
-//! taken from the slope of the inner side, and whether the true displacement falls short
-//! of or beyond `d` from the SADs at delays `k + 1` and `k - 1` (a better match one frame
-//! later means the pixel had not yet reached `d`). The velocity is `(d + delta) / k`.
+//! The integer winner is refined per axis from the search grid at the winning delay. The
+//! profile of an axis is the smallest SAD of each grid column (for x; row for y), so an
+//! offset along the other axis, as oblique motion leaves at every delay, does not pull
+//! the fit. A minimum inside the grid gets an equiangular (V-shaped) fit with its two
+//! neighbours. A minimum on the edge (`|d| = search_radius`) has only its inner
+//! neighbour on the far side: a V through the three outermost samples says whether the
+//! displacement falls short of or beyond `d`, and the one-sided V with a zero floor
+//! through the two nearest samples says how far (the SAD of a patch grows more slowly
+//! than linearly at larger displacements, so the nearest samples are the reliable ones).
+//! The velocity is `(d + delta) / k`.
 //!
 //! The confidence is `(mean - best) / mean` of the SADs of the search grid at the winning
 //! delay (0: flat, ambiguous; 1: a sharp, perfect match). A pixel whose best mean absolute
@@ -443,6 +451,7 @@ impl Camus {
             ring: &self.ring,
             ages: &ages,
         };
+        let colsum = &mut self.colsum[..];
         let mut x0 = 0;
         while x0 < w {
             let sw = STRIP_WIDTH.min(w - x0);
@@ -454,13 +463,9 @@ impl Camus {
                     strip: STRIP_WIDTH,
                 };
                 match kernel {
-                    Kernel::Fast => {
-                        sad::row_fast(&geo, &frames, x0, sw, y, &mut self.colsum, &mut win)
-                    }
+                    Kernel::Fast => sad::row_fast(&geo, &frames, x0, sw, y, colsum, &mut win),
                     #[cfg(test)]
-                    Kernel::Generic => {
-                        sad::row_generic(&geo, &frames, x0, sw, y, &mut self.colsum, &mut win)
-                    }
+                    Kernel::Generic => sad::row_generic(&geo, &frames, x0, sw, y, colsum, &mut win),
                     #[cfg(test)]
                     Kernel::Reference => {
                         let mut g = [0u16; 25];

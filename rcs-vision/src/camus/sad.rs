@@ -45,7 +45,7 @@ impl Geometry {
             side,
             offsets: side * side,
             // Room for a 32-wide window from the last chunk start (patch <= 17).
-            cstride: (strip + patch - 1).div_ceil(LANES).max(strip / LANES + 1) * LANES,
+            cstride: (strip + patch - 1).max(strip + LANES).div_ceil(LANES) * LANES,
         }
     }
 
@@ -55,7 +55,7 @@ impl Geometry {
     }
 
     /// Offset `(dx, dy)` of grid index `oi`.
-    #[inline(always)]
+    #[cfg(test)]
     pub fn offset(&self, oi: usize) -> (isize, isize) {
         (
             (oi % self.side) as isize - self.r as isize,
@@ -163,45 +163,47 @@ fn update_colsums(
     let (patch, r, pw) = (g.patch, g.r, g.pw);
     let cur = f.frame(0);
     let cx = x0 + r;
+    let ri = r as isize;
+    let mut m = 0;
     for k in 1..=g.depth {
         let prev = f.frame(k);
-        for oi in 0..g.offsets {
-            let (dx, dy) = g.offset(oi);
-            let m = (k - 1) * g.offsets + oi;
-            let col = &mut colsum[m * g.cstride..m * g.cstride + cw];
-            let px = (cx as isize - dx) as usize;
-            if y == 0 {
-                col.fill(0);
-                for j in 0..patch {
-                    let yy = r + j;
-                    let py = (yy as isize - dy) as usize;
-                    let a = &cur[yy * pw + cx..yy * pw + cx + cw];
-                    let b = &prev[py * pw + px..py * pw + px + cw];
-                    for ((c, &a), &b) in col.iter_mut().zip(a).zip(b) {
-                        *c = c.wrapping_add(u16::from(a.abs_diff(b)));
+        // Offsets in grid order (dy outer), without divisions.
+        for dy in -ri..=ri {
+            for dx in -ri..=ri {
+                let col = &mut colsum[m * g.cstride..m * g.cstride + cw];
+                m += 1;
+                let px = (cx as isize - dx) as usize;
+                if y == 0 {
+                    col.fill(0);
+                    for j in 0..patch {
+                        let yy = r + j;
+                        let py = (yy as isize - dy) as usize;
+                        let a = &cur[yy * pw + cx..yy * pw + cx + cw];
+                        let b = &prev[py * pw + px..py * pw + px + cw];
+                        for ((c, &a), &b) in col.iter_mut().zip(a).zip(b) {
+                            *c = c.wrapping_add(u16::from(a.abs_diff(b)));
+                        }
                     }
-                }
-            } else {
-                let yin = y + r + patch - 1;
-                let yout = y - 1 + r;
-                let pin = (yin as isize - dy) as usize;
-                let pout = (yout as isize - dy) as usize;
-                let ci = &cur[yin * pw + cx..yin * pw + cx + cw];
-                let pi = &prev[pin * pw + px..pin * pw + px + cw];
-                let co = &cur[yout * pw + cx..yout * pw + cx + cw];
-                let po = &prev[pout * pw + px..pout * pw + px + cw];
-                for i in 0..cw {
-                    col[i] = col[i]
-                        .wrapping_add(u16::from(ci[i].abs_diff(pi[i])))
-                        .wrapping_sub(u16::from(co[i].abs_diff(po[i])));
+                } else {
+                    let yin = y + r + patch - 1;
+                    let yout = y - 1 + r;
+                    let pin = (yin as isize - dy) as usize;
+                    let pout = (yout as isize - dy) as usize;
+                    let ci = &cur[yin * pw + cx..yin * pw + cx + cw];
+                    let pi = &prev[pin * pw + px..pin * pw + px + cw];
+                    let co = &cur[yout * pw + cx..yout * pw + cx + cw];
+                    let po = &prev[pout * pw + px..pout * pw + px + cw];
+                    for i in 0..cw {
+                        col[i] = col[i]
+                            .wrapping_add(u16::from(ci[i].abs_diff(pi[i])))
+                            .wrapping_sub(u16::from(co[i].abs_diff(po[i])));
+                    }
                 }
             }
         }
     }
 }
 
-/// The 32 column sums from `at` (the column-sum buffer always has them; see
-/// [`Geometry::new`]).
 #[inline(always)]
 fn window(colsum: &[u16], at: usize) -> &[u16; 2 * LANES] {
     static ZERO: [u16; 2 * LANES] = [0; 2 * LANES];
