@@ -83,8 +83,9 @@ pub const MAX_SEARCH_RADIUS: usize = 2;
 pub const MAX_PATCH_SIZE: usize = 15;
 /// Largest subsampling factor.
 pub const MAX_SUBSAMPLE: usize = 8;
-/// Columns processed together; keeps the per-strip buffers in L1 cache.
-pub const STRIP_WIDTH: usize = 64;
+/// Columns processed together; keeps the per-strip column sums in L1 cache (26 KB for
+/// the default 3x3 search over 10 frames).
+pub const STRIP_WIDTH: usize = 128;
 
 /// Parameters of [`Camus`]; the defaults are the paper's (7x7 template, 3x3 search, 10
 /// frames).
