@@ -236,8 +236,7 @@ pub struct Camus {
     count: usize,
     small: Image<u8>,
     colsum: Vec<u16>,
-    /// Per strip row: best SAD, delay and grid SADs of each column (see `sad::RowWinner`).
-    best: Vec<u16>,
+    /// Per strip row: delay and grid SADs of each column (see `sad::RowWinner`).
     delay: Vec<u16>,
     grid: Vec<u16>,
     confidence: Image<f32>,
@@ -262,7 +261,6 @@ impl Camus {
             count: 0,
             small: Image::new(0, 0),
             colsum: Vec::new(),
-            best: Vec::new(),
             delay: Vec::new(),
             grid: Vec::new(),
             confidence: Image::new(0, 0),
@@ -312,7 +310,6 @@ impl Camus {
         self.count = 0;
         let geo = self.geometry();
         self.colsum = vec![0; geo.colsum_len()];
-        self.best = vec![0; STRIP_WIDTH];
         self.delay = vec![0; STRIP_WIDTH];
         self.grid = vec![0; geo.offsets * STRIP_WIDTH];
         self.confidence.resize(width, height);
@@ -458,7 +455,6 @@ impl Camus {
             let sw = STRIP_WIDTH.min(w - x0);
             for y in 0..h {
                 let mut win = RowWinner {
-                    best: &mut self.best,
                     delay: &mut self.delay,
                     grid: &mut self.grid,
                     strip: STRIP_WIDTH,
@@ -471,9 +467,7 @@ impl Camus {
                     Kernel::Reference => {
                         let mut g = [0u16; 25];
                         for j in 0..sw {
-                            let (b, d) = sad::pixel_reference(&geo, &frames, x0 + j, y, &mut g);
-                            win.best[j] = b;
-                            win.delay[j] = d;
+                            win.delay[j] = sad::pixel_reference(&geo, &frames, x0 + j, y, &mut g);
                             for (oi, &s) in g[..geo.offsets].iter().enumerate() {
                                 win.grid[oi * STRIP_WIDTH + j] = s;
                             }
@@ -782,7 +776,6 @@ mod tests {
             for sw in [1, 5, 16, 33, 64] {
                 let mut grid = vec![0u16; n * STRIP_WIDTH];
                 let mut delay = vec![0u16; STRIP_WIDTH];
-                let mut best = vec![0u16; STRIP_WIDTH];
                 for j in 0..STRIP_WIDTH {
                     delay[j] = 1 + (rng.next_u64() % 10) as u16;
                     // Small values make ties and zeros common.
@@ -792,7 +785,6 @@ mod tests {
                     }
                 }
                 let win = RowWinner {
-                    best: &mut best,
                     delay: &mut delay,
                     grid: &mut grid,
                     strip: STRIP_WIDTH,

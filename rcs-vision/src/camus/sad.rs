@@ -77,10 +77,9 @@ impl FrameSet<'_> {
     }
 }
 
-/// The winner of each column of a strip row: its SAD, delay (1-based) and the SADs of the
-/// whole search grid at that delay (`grid[oi * strip + j]`).
+/// The winner of each column of a strip row: its delay (1-based) and the SADs of the
+/// whole search grid at that delay (`grid[oi * strip + j]`; the best SAD is their minimum).
 pub(super) struct RowWinner<'a> {
-    pub best: &'a mut [u16],
     pub delay: &'a mut [u16],
     pub grid: &'a mut [u16],
     /// Stride of `grid` per offset.
@@ -269,7 +268,6 @@ fn minimum<const N: usize>(g: &Geometry, chunks: usize, colsum: &[u16], win: &mu
                 }
             }
         }
-        win.best[c0..c0 + LANES].copy_from_slice(&best);
         win.delay[c0..c0 + LANES].copy_from_slice(&delay);
         for (oi, gr) in grid.iter().enumerate() {
             let at = oi * win.strip + c0;
@@ -278,8 +276,8 @@ fn minimum<const N: usize>(g: &Geometry, chunks: usize, colsum: &[u16], win: &mu
     }
 }
 
-/// The winner of padded-frame output pixel `(x, y)` by direct summation: `(best SAD,
-/// delay, grid SADs at that delay)`, with the same tie rule as [`row_fast`] (the first
+/// The winner of padded-frame output pixel `(x, y)` by direct summation: its delay,
+/// with the grid SADs at that delay written to `grid`, with the same tie rule as [`row_fast`] (the first
 /// delay reaching the minimum).
 #[cfg(test)]
 pub(super) fn pixel_reference(
@@ -288,7 +286,7 @@ pub(super) fn pixel_reference(
     x: usize,
     y: usize,
     grid: &mut [u16],
-) -> (u16, u16) {
+) -> u16 {
     let cur = f.frame(0);
     let mut best = u16::MAX;
     let mut delay = 0u16;
@@ -315,5 +313,5 @@ pub(super) fn pixel_reference(
             grid[..g.offsets].copy_from_slice(&sads[..g.offsets]);
         }
     }
-    (best, delay)
+    delay
 }
