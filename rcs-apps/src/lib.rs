@@ -5,4 +5,5 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod indoor;
+pub mod rsta;
 pub mod sim;

@@ -715,9 +715,25 @@ impl OutdoorScene {
         frame: &mut ImageViewMut<'_, u8>,
         labels: &mut ImageViewMut<'_, u8>,
     ) -> Result<()> {
+        self.render_camera_into(k, &self.camera(k), frame, labels)
+    }
+
+    /// Renders the scene as camera `cam` sees it, with the vehicles where they are in
+    /// frame `k`, into `frame` and `labels` (as [`OutdoorScene::render_into`], which is
+    /// this with the scene's own camera). The frame size is the scene's; `cam`'s
+    /// intrinsics are used as given. Allocates nothing.
+    ///
+    /// # Errors
+    /// [`VisionError::SizeMismatch`] when a buffer is not the scene's size.
+    pub fn render_camera_into(
+        &self,
+        k: usize,
+        cam: &CameraState,
+        frame: &mut ImageViewMut<'_, u8>,
+        labels: &mut ImageViewMut<'_, u8>,
+    ) -> Result<()> {
         check_size("outdoor frame", self.size(), frame.size())?;
         check_size("outdoor labels", self.size(), labels.size())?;
-        let cam = self.camera(k);
         let r = cam.world_from_camera.rotation;
         let o = cam.world_from_camera.translation;
         let f = cam.intrinsics.focal_px;
