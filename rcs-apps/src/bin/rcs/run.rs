@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
 use rcs_apps::indoor::nodes::{IndoorEntries, IndoorRecorder, IndoorSummary, Overrides};
+use rcs_apps::rsta::eval::RstaFigures;
+use rcs_apps::rsta::output::{RstaEntries, RstaRecorder, RstaSummary};
 use rcs_apps::sim::WorldKind;
 use rcs_core::{
     Diagnostics, Hierarchy, RealTimeExecutor, Registry, SimExecutor, SimOutcome, parse_config,
@@ -41,7 +43,8 @@ pub struct Args {
     #[arg(long, value_parser = parse_world_arg)]
     pub world: Option<WorldKind>,
     /// Write the run's outputs into this directory: `summary.json`, and for a simulated
-    /// indoor hierarchy `path.png` and `hazard.png`.
+    /// indoor hierarchy `path.png` and `hazard.png`, for an RSTA one `frame.png` and
+    /// `head.png`.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -71,6 +74,14 @@ pub fn registry_with(overrides: Overrides) -> Registry {
     // Kinds are registered once into a fresh registry: a clash is a programming error
     // caught by every test that runs the binary.
     if let Err(e) = rcs_apps::indoor::nodes::register_with(&mut r, overrides) {
+        eprintln!("internal error: {e}");
+    }
+    let rsta = rcs_apps::rsta::nodes::RstaOverrides {
+        seed: overrides.seed,
+    };
+    if let Err(e) = rcs_motion::nodes::register(&mut r)
+        .and_then(|()| rcs_apps::rsta::nodes::register_with(&mut r, rsta))
+    {
         eprintln!("internal error: {e}");
     }
     r
@@ -124,6 +135,9 @@ pub struct Summary {
     /// The simulated indoor run's figures, when the hierarchy is one.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub indoor: Option<IndoorFigures>,
+    /// The simulated RSTA run's figures, when the hierarchy is one.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub rsta: Option<RstaFigures>,
     /// Per-level stats, per-node state, links, entries.
     #[serde(flatten)]
     pub diagnostics: Diagnostics,
@@ -168,6 +182,7 @@ impl From<&IndoorSummary> for IndoorFigures {
 /// What a run leaves for `--out`: the indoor summary and the pictures' error, if any.
 struct Outputs {
     indoor: Option<(Option<String>, IndoorSummary)>,
+    rsta: Option<(Option<String>, RstaSummary)>,
 }
 
 /// Runs `args`.
@@ -209,14 +224,20 @@ const SAMPLE: Duration = Duration::from_millis(250);
 /// `path.png` and `hazard.png` into `dir`.
 fn write_outputs(dir: &Path, summary: &Summary, outputs: &Outputs) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let json = match &outputs.indoor {
-        Some((rec, s)) => {
+    let json = match (&outputs.indoor, &outputs.rsta) {
+        (Some((rec, s)), _) => {
             if let Some(e) = rec {
                 anyhow::bail!("writing the pictures into {}: {e}", dir.display());
             }
             serde_json::to_string_pretty(s)?
         }
-        None => serde_json::to_string_pretty(&serde_json::json!({
+        (None, Some((rec, s))) => {
+            if let Some(e) = rec {
+                anyhow::bail!("writing the pictures into {}: {e}", dir.display());
+            }
+            serde_json::to_string_pretty(s)?
+        }
+        (None, None) => serde_json::to_string_pretty(&serde_json::json!({
             "hierarchy": summary.hierarchy,
             "sim_time_s": summary.sim_time_s,
             "node_cycles": summary.node_cycles,
@@ -241,6 +262,7 @@ fn execute_with(
     if sim {
         let mut ex = SimExecutor::new(h);
         let mut recorder = IndoorRecorder::detect(ex.blackboard(), IndoorEntries::default());
+        let mut rsta = RstaRecorder::detect(ex.blackboard(), RstaEntries::default());
         let bar = progress.then(|| {
             let b = indicatif::ProgressBar::new(duration.as_millis() as u64);
             b.set_style(
@@ -260,6 +282,9 @@ fn execute_with(
             if let Some(r) = &mut recorder {
                 r.sample(ex.blackboard());
             }
+            if let Some(r) = &mut rsta {
+                r.sample(ex.blackboard());
+            }
             if let Some(b) = &bar {
                 b.set_position(ex.now().as_nanos() / 1_000_000);
             }
@@ -274,6 +299,11 @@ fn execute_with(
             let pictures = out.and_then(|dir| r.write_pictures(bb, dir).err());
             (pictures, r.summary(bb))
         });
+        let rsta = rsta.map(|r| {
+            let bb = ex.blackboard();
+            let pictures = out.and_then(|dir| r.write_pictures(bb, dir).err());
+            (pictures, r.summary(bb, ex.now().as_secs_f64()))
+        });
         Ok((
             Summary {
                 hierarchy: name,
@@ -283,9 +313,10 @@ fn execute_with(
                 node_cycles: ex.node_cycles(),
                 safe_stopped: outcome == SimOutcome::SafeStopped,
                 indoor: indoor.as_ref().map(|(_, s)| IndoorFigures::from(s)),
+                rsta: rsta.as_ref().map(|(_, s)| s.figures.clone()),
                 diagnostics: ex.diagnostics(),
             },
-            Outputs { indoor },
+            Outputs { indoor, rsta },
         ))
     } else {
         let mut ex = RealTimeExecutor::new(h);
@@ -300,9 +331,13 @@ fn execute_with(
                 node_cycles,
                 safe_stopped: report.safe_stopped,
                 indoor: None,
+                rsta: None,
                 diagnostics: report.diagnostics,
             },
-            Outputs { indoor: None },
+            Outputs {
+                indoor: None,
+                rsta: None,
+            },
         ))
     }
 }
@@ -354,6 +389,17 @@ fn print_table(s: &Summary) {
             i.stops,
             i.recoveries,
             i.saccades
+        );
+    }
+    if let Some(r) = &s.rsta {
+        println!(
+            "rsta: {} target(s), {} acquired (s: {:?}), centred {:.3} of {:.1} s tracking, {} false track(s)",
+            r.targets,
+            r.acquired,
+            r.time_to_acquire_s,
+            r.centered_fraction,
+            r.tracking_s,
+            r.false_tracks
         );
     }
     for n in &s.diagnostics.nodes {

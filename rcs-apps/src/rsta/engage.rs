@@ -1,0 +1,500 @@
+//! Target engagement at the e-move level: scan the sector with stop-and-stare fixations,
+//! acquire a confirmed track (a saccade to its predicted position, then pursuit), and
+//! handle its loss (keep pursuing the prediction, search near it, give up).
+//!
+//! The [`Engager`] is pure logic over the tracks and the head's and base's state; the
+//! `rsta_engage` node wraps it.
+
+use serde::{Deserialize, Serialize};
+
+use rcs_motion::nodes::wrap_angle;
+
+use super::gaze::GazeGoal;
+use super::track::{Track, TrackSet};
+use crate::sim::{SimError, check};
+
+/// Most track ids a search command can exclude.
+pub const MAX_EXCLUDED: usize = 4;
+
+/// Command of the engagement node (from the task level).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum EngageCommand {
+    /// Scan for targets and engage the first confirmed one not excluded.
+    Search {
+        /// Track ids not to engage (already reported).
+        exclude: [Option<u32>; MAX_EXCLUDED],
+    },
+    /// Stop scanning; hold the head.
+    #[default]
+    Stand,
+}
+
+impl EngageCommand {
+    /// A search excluding nothing.
+    pub fn search() -> Self {
+        Self::Search {
+            exclude: [None; MAX_EXCLUDED],
+        }
+    }
+}
+
+/// What the engagement is doing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub enum EngageMode {
+    /// Not searching.
+    #[default]
+    Standing,
+    /// Stop-and-stare scan of the sector.
+    Scanning,
+    /// A saccade to a confirmed track, pursuit started when the head is on it.
+    Acquiring,
+    /// Pursuit of the target.
+    Tracking,
+    /// The target is not seen: pursuing its prediction.
+    Predicting,
+    /// Looking around the predicted position.
+    Searching,
+}
+
+/// The `engagement` world-model entry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Engagement {
+    /// Time, s.
+    pub time_s: f64,
+    /// Mode.
+    pub mode: EngageMode,
+    /// Since when, s.
+    pub mode_since_s: f64,
+    /// The target's track id.
+    pub target_id: Option<u32>,
+    /// When pursuit of this target started, s.
+    pub pursuit_since_s: Option<f64>,
+    /// The target's estimated pan and tilt now (head angles), rad.
+    pub target_head_rad: (f64, f64),
+    /// The target's last box, pixels, and its frame.
+    pub target_box: Option<(rcs_vision::imo::PixelBox, u64)>,
+    /// Targets given up.
+    pub given_up: u32,
+    /// Scan fixation index.
+    pub scan_index: usize,
+}
+
+/// Parameters of the [`Engager`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EngageParams {
+    /// Pan range scanned, degrees (min, max).
+    pub pan_range_deg: (f64, f64),
+    /// Tilt of the scan, degrees.
+    pub scan_tilt_deg: f64,
+    /// Horizontal field of view, degrees (the fixations overlap by `overlap`).
+    pub hfov_deg: f64,
+    /// Fraction of the field of view two neighbouring fixations share.
+    pub overlap: f64,
+    /// Stare at each fixation this long once the head is on it, s.
+    pub dwell_s: f64,
+    /// The head is on a fixation or target within this, degrees.
+    pub on_target_deg: f64,
+    /// A target unseen this long is lost, s.
+    pub lost_after_s: f64,
+    /// Pursue the prediction this long after the loss, s.
+    pub predict_s: f64,
+    /// Then look this far either side of the prediction, degrees.
+    pub search_offset_deg: f64,
+    /// At each search fixation this long, s.
+    pub search_dwell_s: f64,
+    /// A new confirmed track within this of the prediction is taken as the target, deg.
+    pub reacquire_gate_deg: f64,
+    /// Give up after searching this long, s.
+    pub search_s: f64,
+}
+
+impl Default for EngageParams {
+    fn default() -> Self {
+        Self {
+            pan_range_deg: (-30.0, 30.0),
+            scan_tilt_deg: 0.0,
+            hfov_deg: 50.0,
+            overlap: 0.15,
+            dwell_s: 0.45,
+            on_target_deg: 2.0,
+            lost_after_s: 0.4,
+            predict_s: 0.6,
+            search_offset_deg: 8.0,
+            search_dwell_s: 0.4,
+            reacquire_gate_deg: 10.0,
+            search_s: 1.2,
+        }
+    }
+}
+
+impl EngageParams {
+    /// Checks every parameter.
+    ///
+    /// # Errors
+    /// [`SimError::InvalidParameter`] naming the first bad one.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let (a, b) = self.pan_range_deg;
+        check(
+            a.is_finite() && b.is_finite() && a <= b,
+            "pan_range_deg",
+            a,
+            "must be (min, max) with min <= max",
+        )?;
+        check(
+            self.hfov_deg > 1.0 && self.hfov_deg < 180.0,
+            "hfov_deg",
+            self.hfov_deg,
+            "must be in (1, 180)",
+        )?;
+        check(
+            (0.0..0.9).contains(&self.overlap),
+            "overlap",
+            self.overlap,
+            "must be in 0..0.9",
+        )?;
+        for (name, v) in [
+            ("dwell_s", self.dwell_s),
+            ("on_target_deg", self.on_target_deg),
+            ("lost_after_s", self.lost_after_s),
+            ("predict_s", self.predict_s),
+            ("search_dwell_s", self.search_dwell_s),
+            ("reacquire_gate_deg", self.reacquire_gate_deg),
+            ("search_s", self.search_s),
+        ] {
+            check(v > 0.0 && v.is_finite(), name, v, "must be positive")?;
+        }
+        Ok(())
+    }
+
+    /// The scan's fixations (pan, rad), left to right... evenly over the pan range.
+    pub fn fixation(&self, i: usize) -> f64 {
+        let n = self.fixations();
+        let (a, b) = self.pan_range_deg;
+        if n <= 1 {
+            return (0.5 * (a + b)).to_radians();
+        }
+        (a + (b - a) * (i % n) as f64 / (n - 1) as f64).to_radians()
+    }
+
+    /// Number of fixations covering the range widened by half the field of view.
+    pub fn fixations(&self) -> usize {
+        let (a, b) = self.pan_range_deg;
+        let step = self.hfov_deg * (1.0 - self.overlap);
+        ((b - a + self.hfov_deg) / step).ceil().max(1.0) as usize
+    }
+}
+
+/// The head's and the base's state for the engager.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Pointing {
+    /// Head pan, tilt, rad.
+    pub head_rad: (f64, f64),
+    /// Base odometry yaw, rad.
+    pub yaw_rad: f64,
+}
+
+/// The engagement state machine (module docs).
+#[derive(Clone, Debug)]
+pub struct Engager {
+    params: EngageParams,
+    command: EngageCommand,
+    state: Engagement,
+    /// Scanning: the current fixation's azimuth and when the head got there.
+    fixation_az: f64,
+    settled_s: Option<f64>,
+    /// The target's last known state (for prediction after a loss).
+    last: Option<Track>,
+    lost_since_s: f64,
+}
+
+impl Engager {
+    /// An engager.
+    ///
+    /// # Errors
+    /// Bad parameters.
+    pub fn new(params: EngageParams) -> Result<Self, SimError> {
+        params.validate()?;
+        Ok(Self {
+            params,
+            command: EngageCommand::Stand,
+            state: Engagement::default(),
+            fixation_az: 0.0,
+            settled_s: None,
+            last: None,
+            lost_since_s: 0.0,
+        })
+    }
+
+    /// The engagement now.
+    pub fn state(&self) -> &Engagement {
+        &self.state
+    }
+
+    /// Takes a new command from the task level.
+    pub fn command(&mut self, cmd: EngageCommand, now_s: f64, at: &Pointing) {
+        self.command = cmd;
+        match cmd {
+            EngageCommand::Stand => self.set_mode(EngageMode::Standing, now_s),
+            EngageCommand::Search { .. } => {
+                let excluded = self.state.target_id.is_some_and(|id| self.excluded(id));
+                if self.state.mode == EngageMode::Standing || excluded {
+                    self.start_scan(now_s, at, self.state.scan_index);
+                }
+            }
+        }
+    }
+
+    fn excluded(&self, id: u32) -> bool {
+        match self.command {
+            EngageCommand::Search { exclude } => exclude.contains(&Some(id)),
+            EngageCommand::Stand => true,
+        }
+    }
+
+    fn set_mode(&mut self, mode: EngageMode, now_s: f64) {
+        if self.state.mode != mode {
+            self.state.mode = mode;
+            self.state.mode_since_s = now_s;
+        }
+        if matches!(mode, EngageMode::Standing | EngageMode::Scanning) {
+            self.state.target_id = None;
+            self.state.pursuit_since_s = None;
+            self.state.target_box = None;
+            self.last = None;
+        }
+    }
+
+    fn start_scan(&mut self, now_s: f64, at: &Pointing, index: usize) {
+        self.set_mode(EngageMode::Scanning, now_s);
+        self.state.scan_index = index % self.params.fixations();
+        self.fixation_az = wrap_angle(at.yaw_rad + self.params.fixation(self.state.scan_index));
+        self.settled_s = None;
+    }
+
+    fn engage(&mut self, t: &Track, now_s: f64) {
+        self.set_mode(EngageMode::Acquiring, now_s);
+        self.state.target_id = Some(t.id);
+        self.state.pursuit_since_s = None;
+        self.last = Some(*t);
+    }
+
+    fn pursue(t: &Track) -> GazeGoal {
+        GazeGoal::Pursue {
+            time_s: t.time_s,
+            az_rad: t.az_rad,
+            az_rate_rad_s: t.az_rate_rad_s,
+            tilt_rad: t.tilt_rad,
+            tilt_rate_rad_s: t.tilt_rate_rad_s,
+        }
+    }
+
+    /// A confirmed, not excluded track whose predicted pan is reachable: the one seen on
+    /// most frames.
+    fn candidate<'a>(&self, tracks: &'a TrackSet, now_s: f64, at: &Pointing) -> Option<&'a Track> {
+        let (a, b) = self.params.pan_range_deg;
+        let slack = self.params.hfov_deg / 2.0;
+        tracks
+            .tracks
+            .iter()
+            .filter(|t| t.confirmed && !self.excluded(t.id))
+            .filter(|t| now_s - t.last_seen_s < self.params.lost_after_s)
+            .filter(|t| {
+                let pan = wrap_angle(t.predict(now_s).0 - at.yaw_rad).to_degrees();
+                pan >= a - slack && pan <= b + slack
+            })
+            .max_by_key(|t| t.hits)
+    }
+
+    /// One e-move cycle: the gaze goal to send.
+    pub fn update(&mut self, now_s: f64, tracks: &TrackSet, at: &Pointing) -> GazeGoal {
+        self.state.time_s = now_s;
+        let p = self.params.clone();
+        let on = p.on_target_deg.to_radians();
+        let goal = match self.state.mode {
+            EngageMode::Standing => GazeGoal::Hold,
+            EngageMode::Scanning => {
+                if let Some(t) = self.candidate(tracks, now_s, at).copied() {
+                    self.engage(&t, now_s);
+                    Self::pursue(&t)
+                } else {
+                    let pan = wrap_angle(self.fixation_az - at.yaw_rad);
+                    let tilt = p.scan_tilt_deg.to_radians();
+                    let err = (pan - at.head_rad.0).hypot(tilt - at.head_rad.1);
+                    if self.settled_s.is_none() && err < on {
+                        self.settled_s = Some(now_s);
+                    }
+                    if self.settled_s.is_some_and(|s| now_s - s >= p.dwell_s) {
+                        let next = self.state.scan_index + 1;
+                        self.start_scan(now_s, at, next);
+                    }
+                    GazeGoal::Look {
+                        az_rad: self.fixation_az,
+                        tilt_rad: tilt,
+                    }
+                }
+            }
+            EngageMode::Acquiring
+            | EngageMode::Tracking
+            | EngageMode::Predicting
+            | EngageMode::Searching => self.follow(now_s, tracks, at),
+        };
+        if let (Some(id), Some(t)) = (self.state.target_id, self.last) {
+            let (az, tilt) = t.predict(now_s);
+            self.state.target_head_rad = (wrap_angle(az - at.yaw_rad), tilt);
+            self.state.target_box = tracks.get(id).map(|k| (k.bbox, k.frame_index));
+        }
+        goal
+    }
+
+    fn follow(&mut self, now_s: f64, tracks: &TrackSet, at: &Pointing) -> GazeGoal {
+        let p = self.params.clone();
+        let Some(id) = self.state.target_id else {
+            self.start_scan(now_s, at, self.state.scan_index);
+            return GazeGoal::Hold;
+        };
+        if self.excluded(id) {
+            self.start_scan(now_s, at, self.state.scan_index);
+            return GazeGoal::Hold;
+        }
+        let seen = tracks
+            .get(id)
+            .filter(|t| now_s - t.last_seen_s < p.lost_after_s)
+            .copied();
+        let seen = seen.or_else(|| {
+            // After a loss, a new confirmed track near the prediction is the target.
+            if !matches!(
+                self.state.mode,
+                EngageMode::Predicting | EngageMode::Searching
+            ) {
+                return None;
+            }
+            let last = self.last?;
+            let (az, tilt) = last.predict(now_s);
+            let gate = p.reacquire_gate_deg.to_radians();
+            tracks
+                .tracks
+                .iter()
+                .filter(|t| t.confirmed && !self.excluded(t.id))
+                .filter(|t| now_s - t.last_seen_s < p.lost_after_s)
+                .find(|t| {
+                    let (a, b) = t.predict(now_s);
+                    wrap_angle(a - az).hypot(b - tilt) < gate
+                })
+                .copied()
+        });
+        if let Some(t) = seen {
+            self.last = Some(t);
+            self.state.target_id = Some(t.id);
+            let (az, tilt) = t.predict(now_s);
+            let err = wrap_angle(az - at.yaw_rad - at.head_rad.0).hypot(tilt - at.head_rad.1);
+            match self.state.mode {
+                EngageMode::Acquiring if err < p.on_target_deg.to_radians() => {
+                    self.set_mode(EngageMode::Tracking, now_s);
+                    self.state.pursuit_since_s = Some(now_s);
+                }
+                EngageMode::Predicting | EngageMode::Searching => {
+                    self.set_mode(EngageMode::Tracking, now_s);
+                }
+                _ => {}
+            }
+            return Self::pursue(&t);
+        }
+        let Some(last) = self.last else {
+            self.start_scan(now_s, at, self.state.scan_index);
+            return GazeGoal::Hold;
+        };
+        match self.state.mode {
+            EngageMode::Acquiring | EngageMode::Tracking => {
+                self.set_mode(EngageMode::Predicting, now_s);
+                self.lost_since_s = now_s;
+                Self::pursue(&last)
+            }
+            EngageMode::Predicting if now_s - self.lost_since_s < p.predict_s => {
+                Self::pursue(&last)
+            }
+            EngageMode::Predicting | EngageMode::Searching => {
+                self.set_mode(EngageMode::Searching, now_s);
+                let searched = now_s - self.lost_since_s - p.predict_s;
+                if searched >= p.search_s {
+                    self.state.given_up += 1;
+                    self.start_scan(now_s, at, self.state.scan_index);
+                    return GazeGoal::Hold;
+                }
+                // Around the prediction: left, right, centre, ...
+                let k = (searched / p.search_dwell_s) as usize % 3;
+                let off = [1.0, -1.0, 0.0][k] * p.search_offset_deg.to_radians();
+                let (az, tilt) = last.predict(now_s);
+                GazeGoal::Look {
+                    az_rad: wrap_angle(az + off),
+                    tilt_rad: tilt,
+                }
+            }
+            EngageMode::Standing | EngageMode::Scanning => GazeGoal::Hold,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn track(id: u32, az: f64, t: f64, hits: u32) -> Track {
+        Track {
+            id,
+            az_rad: az,
+            time_s: t,
+            last_seen_s: t,
+            hits,
+            confirmed: hits >= 4,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn scans_acquires_tracks_loses_and_gives_up() {
+        let mut e = Engager::new(EngageParams::default()).unwrap();
+        let mut at = Pointing::default();
+        e.command(EngageCommand::search(), 0.0, &at);
+        assert_eq!(e.state().mode, EngageMode::Scanning);
+        assert_eq!(EngageParams::default().fixations(), 3);
+        // The head reaches the first fixation, dwells, moves on.
+        let fix = EngageParams::default().fixation(0);
+        at.head_rad = (fix, 0.0);
+        let empty = TrackSet::default();
+        e.update(0.1, &empty, &at);
+        e.update(0.6, &empty, &at);
+        assert_eq!(e.state().scan_index, 1);
+        // A confirmed track: saccade, then pursuit once the head is on it.
+        let set = TrackSet {
+            time_s: 1.0,
+            tracks: vec![track(7, 0.2, 1.0, 5)],
+        };
+        let g = e.update(1.0, &set, &at);
+        assert!(matches!(g, GazeGoal::Pursue { .. }));
+        assert_eq!(e.state().mode, EngageMode::Acquiring);
+        at.head_rad = (0.2, 0.0);
+        e.update(1.05, &set, &at);
+        assert_eq!(e.state().mode, EngageMode::Tracking);
+        assert_eq!(e.state().pursuit_since_s, Some(1.05));
+        // Not seen any more: predict, search, give up, scan.
+        e.update(1.5, &set, &at);
+        assert_eq!(e.state().mode, EngageMode::Predicting);
+        let g = e.update(2.2, &set, &at);
+        assert_eq!(e.state().mode, EngageMode::Searching);
+        assert!(matches!(g, GazeGoal::Look { .. }));
+        e.update(3.5, &set, &at);
+        assert_eq!(e.state().mode, EngageMode::Scanning);
+        assert_eq!(e.state().given_up, 1);
+        // An excluded track is not engaged.
+        let mut exclude = [None; MAX_EXCLUDED];
+        exclude[0] = Some(9);
+        e.command(EngageCommand::Search { exclude }, 4.0, &at);
+        let set = TrackSet {
+            time_s: 4.0,
+            tracks: vec![track(9, 0.1, 4.0, 9)],
+        };
+        e.update(4.0, &set, &at);
+        assert_eq!(e.state().mode, EngageMode::Scanning);
+    }
+}

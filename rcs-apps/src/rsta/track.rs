@@ -1,0 +1,479 @@
+//! The world model of the targets: detections in head and world angles, and tracks
+//! built from them (association, an alpha-beta filter per angle, confirmation, coasting).
+//!
+//! Angles: a detection's *azimuth* is in the base's odometry frame (the base's odometry
+//! yaw plus the head's pan plus the detection's offset in the image), so a target that
+//! stands still in the world keeps its azimuth while the base turns: the gaze stabilizes
+//! against the base's rotation by commanding `pan = azimuth - base yaw`. Tilt is relative
+//! to the base (flat terrain). The tracker sees only what the controller may see: frames,
+//! head angles, odometry.
+
+use serde::{Deserialize, Serialize};
+
+use rcs_motion::nodes::wrap_angle;
+use rcs_vision::imo::{ImoDetections, PixelBox};
+
+use crate::sim::{SimError, check};
+
+/// Most detections kept per frame.
+pub const MAX_DETECTIONS: usize = 16;
+/// Most tracks kept.
+pub const MAX_TRACKS: usize = 16;
+
+/// One detected independently moving object.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Detection {
+    /// Its box, pixels.
+    pub bbox: PixelBox,
+    /// Box centre relative to the principal point, pixels (x right, y down).
+    pub offset_px: (f64, f64),
+    /// Azimuth, odometry frame, rad.
+    pub az_rad: f64,
+    /// Tilt that centres it, rad.
+    pub tilt_rad: f64,
+    /// The detector's score.
+    pub score: f32,
+    /// Flagged pixels.
+    pub area: usize,
+}
+
+/// The detections of one frame (the `detections` world-model entry).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct DetectionSet {
+    /// Frame index.
+    pub frame_index: u64,
+    /// Capture time, s.
+    pub time_s: f64,
+    /// Head pan at capture, rad.
+    pub pan_rad: f64,
+    /// Head tilt at capture, rad.
+    pub tilt_rad: f64,
+    /// Base odometry yaw at capture, rad.
+    pub yaw_rad: f64,
+    /// Focal length, pixels.
+    pub focal_px: f64,
+    /// Frame size.
+    pub size: (usize, usize),
+    /// `true` when the frame was not used (the head was moving fast: a saccade).
+    pub skipped: bool,
+    /// The objects, strongest first.
+    pub objects: Vec<Detection>,
+}
+
+impl DetectionSet {
+    /// An empty set with room for [`MAX_DETECTIONS`].
+    pub fn new() -> Self {
+        Self {
+            objects: Vec::with_capacity(MAX_DETECTIONS),
+            ..Self::default()
+        }
+    }
+
+    /// Fills the set from the detector's output for a frame taken at the given head
+    /// angles and base yaw, keeping objects no larger than `max_area_fraction` of the
+    /// frame. Allocates nothing once the set has its capacity.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fill_from(
+        &mut self,
+        imo: &ImoDetections,
+        frame_index: u64,
+        time_s: f64,
+        head: (f64, f64),
+        yaw_rad: f64,
+        focal_px: f64,
+        size: (usize, usize),
+        max_area_fraction: f64,
+    ) {
+        self.frame_index = frame_index;
+        self.time_s = time_s;
+        self.pan_rad = head.0;
+        self.tilt_rad = head.1;
+        self.yaw_rad = yaw_rad;
+        self.focal_px = focal_px;
+        self.size = size;
+        self.skipped = false;
+        self.objects.clear();
+        let (cx, cy) = ((size.0 as f64 - 1.0) / 2.0, (size.1 as f64 - 1.0) / 2.0);
+        let max_area = max_area_fraction * (size.0 * size.1) as f64;
+        for o in imo.objects.iter() {
+            if self.objects.len() >= MAX_DETECTIONS {
+                break;
+            }
+            if o.bbox.area() as f64 > max_area {
+                continue;
+            }
+            let x = (o.bbox.x0 + o.bbox.x1) as f64 / 2.0 - cx;
+            let y = (o.bbox.y0 + o.bbox.y1) as f64 / 2.0 - cy;
+            let (dp, dt) = rcs_motion::gaze::image_offset_to_angles(x, y, focal_px);
+            self.objects.push(Detection {
+                bbox: o.bbox,
+                offset_px: (x, y),
+                az_rad: wrap_angle(yaw_rad + head.0 + dp),
+                tilt_rad: head.1 + dt,
+                score: o.score,
+                area: o.area,
+            });
+        }
+    }
+}
+
+/// One tracked target (an entry of the `tracks` world-model entry).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Track {
+    /// Identifier, unique within a run.
+    pub id: u32,
+    /// Azimuth at `time_s`, odometry frame, rad.
+    pub az_rad: f64,
+    /// Azimuth rate, rad/s.
+    pub az_rate_rad_s: f64,
+    /// Tilt at `time_s`, rad.
+    pub tilt_rad: f64,
+    /// Tilt rate, rad/s.
+    pub tilt_rate_rad_s: f64,
+    /// Time of the estimate (capture time of the last frame used), s.
+    pub time_s: f64,
+    /// When first seen, s.
+    pub first_seen_s: f64,
+    /// When last associated with a detection, s.
+    pub last_seen_s: f64,
+    /// Detections associated.
+    pub hits: u32,
+    /// Consecutive frames it was expected in view and not seen.
+    pub misses: u32,
+    /// Hits over hits plus misses, in 0..=1.
+    pub confidence: f32,
+    /// Confirmed (seen on enough frames).
+    pub confirmed: bool,
+    /// The last detection's box, pixels, and the frame it was in.
+    pub bbox: PixelBox,
+    /// Frame of `bbox`.
+    pub frame_index: u64,
+    /// The last detection's centre relative to the principal point, pixels.
+    pub image_offset_px: (f64, f64),
+}
+
+impl Track {
+    /// Predicted (azimuth, tilt) at `t_s`.
+    pub fn predict(&self, t_s: f64) -> (f64, f64) {
+        let dt = t_s - self.time_s;
+        (
+            wrap_angle(self.az_rad + self.az_rate_rad_s * dt),
+            self.tilt_rad + self.tilt_rate_rad_s * dt,
+        )
+    }
+}
+
+/// The `tracks` world-model entry.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct TrackSet {
+    /// Time of the last update, s.
+    pub time_s: f64,
+    /// The tracks.
+    pub tracks: Vec<Track>,
+}
+
+impl TrackSet {
+    /// The track with `id`.
+    pub fn get(&self, id: u32) -> Option<&Track> {
+        self.tracks.iter().find(|t| t.id == id)
+    }
+}
+
+/// Parameters of the [`Tracker`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerParams {
+    /// Association gate, degrees (plus the prediction's growth with time).
+    pub gate_deg: f64,
+    /// Gate growth per second since last seen, degrees per second.
+    pub gate_growth_deg_s: f64,
+    /// Filter gain on the angle.
+    pub alpha: f64,
+    /// Filter gain on the rate.
+    pub beta: f64,
+    /// Largest angular rate a track may have, degrees per second.
+    pub max_rate_deg_s: f64,
+    /// Detections before a track is confirmed.
+    pub confirm_hits: u32,
+    /// Consecutive in-view misses that drop a confirmed track (a tentative one: 2).
+    pub max_misses: u32,
+    /// A track unseen this long is dropped, s.
+    pub max_coast_s: f64,
+    /// Detections larger than this fraction of the frame are ignored.
+    pub max_area_fraction: f64,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self {
+            gate_deg: 3.0,
+            gate_growth_deg_s: 8.0,
+            alpha: 0.6,
+            beta: 0.2,
+            max_rate_deg_s: 40.0,
+            confirm_hits: 4,
+            max_misses: 8,
+            max_coast_s: 1.5,
+            max_area_fraction: 0.2,
+        }
+    }
+}
+
+impl TrackerParams {
+    /// Checks every parameter.
+    ///
+    /// # Errors
+    /// [`SimError::InvalidParameter`] naming the first bad one.
+    pub fn validate(&self) -> Result<(), SimError> {
+        check(
+            self.gate_deg > 0.0 && self.gate_deg < 90.0,
+            "gate_deg",
+            self.gate_deg,
+            "must be in (0, 90)",
+        )?;
+        check(
+            self.gate_growth_deg_s >= 0.0 && self.gate_growth_deg_s.is_finite(),
+            "gate_growth_deg_s",
+            self.gate_growth_deg_s,
+            "must be >= 0",
+        )?;
+        check(
+            self.alpha > 0.0 && self.alpha <= 1.0,
+            "alpha",
+            self.alpha,
+            "must be in (0, 1]",
+        )?;
+        check(
+            self.beta >= 0.0 && self.beta <= 1.0,
+            "beta",
+            self.beta,
+            "must be in [0, 1]",
+        )?;
+        check(
+            self.max_rate_deg_s > 0.0,
+            "max_rate_deg_s",
+            self.max_rate_deg_s,
+            "must be positive",
+        )?;
+        check(
+            self.confirm_hits >= 1,
+            "confirm_hits",
+            self.confirm_hits as f64,
+            "must be at least 1",
+        )?;
+        check(
+            self.max_coast_s > 0.0,
+            "max_coast_s",
+            self.max_coast_s,
+            "must be positive",
+        )?;
+        check(
+            self.max_area_fraction > 0.0 && self.max_area_fraction <= 1.0,
+            "max_area_fraction",
+            self.max_area_fraction,
+            "must be in (0, 1]",
+        )
+    }
+}
+
+/// Builds and keeps tracks from detection sets (module docs). Allocates nothing after
+/// construction.
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    params: TrackerParams,
+    tracks: Vec<Track>,
+    next_id: u32,
+    pairs: Vec<(f64, usize, usize)>,
+    used_track: Vec<bool>,
+    used_det: Vec<bool>,
+}
+
+impl Tracker {
+    /// A tracker.
+    ///
+    /// # Errors
+    /// Bad parameters.
+    pub fn new(params: TrackerParams) -> Result<Self, SimError> {
+        params.validate()?;
+        Ok(Self {
+            params,
+            tracks: Vec::with_capacity(MAX_TRACKS),
+            next_id: 1,
+            pairs: Vec::with_capacity(MAX_TRACKS * MAX_DETECTIONS),
+            used_track: Vec::with_capacity(MAX_TRACKS),
+            used_det: Vec::with_capacity(MAX_DETECTIONS),
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &TrackerParams {
+        &self.params
+    }
+
+    /// The tracks.
+    pub fn tracks(&self) -> &[Track] {
+        &self.tracks
+    }
+
+    /// Updates the tracks with one frame's detections.
+    pub fn update(&mut self, d: &DetectionSet) {
+        let t = d.time_s;
+        let p = &self.params;
+        if d.skipped {
+            self.tracks.retain(|k| t - k.last_seen_s <= p.max_coast_s);
+            return;
+        }
+        // Candidate pairs within the gate, nearest first.
+        self.pairs.clear();
+        for (i, k) in self.tracks.iter().enumerate() {
+            let (az, tilt) = k.predict(t);
+            let gate =
+                (p.gate_deg + p.gate_growth_deg_s * (t - k.last_seen_s).max(0.0)).to_radians();
+            for (j, o) in d.objects.iter().enumerate() {
+                let dist = wrap_angle(o.az_rad - az).hypot(o.tilt_rad - tilt);
+                if dist <= gate {
+                    self.pairs.push((dist, i, j));
+                }
+            }
+        }
+        self.pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        self.used_track.clear();
+        self.used_track.resize(self.tracks.len(), false);
+        self.used_det.clear();
+        self.used_det.resize(d.objects.len(), false);
+        let max_rate = p.max_rate_deg_s.to_radians();
+        for &(_, i, j) in &self.pairs {
+            if self.used_track[i] || self.used_det[j] {
+                continue;
+            }
+            self.used_track[i] = true;
+            self.used_det[j] = true;
+            let k = &mut self.tracks[i];
+            let o = &d.objects[j];
+            let dt = (t - k.time_s).max(1e-3);
+            let (az_p, tilt_p) = k.predict(t);
+            let r_az = wrap_angle(o.az_rad - az_p);
+            let r_tilt = o.tilt_rad - tilt_p;
+            k.az_rad = wrap_angle(az_p + p.alpha * r_az);
+            k.tilt_rad = tilt_p + p.alpha * r_tilt;
+            k.az_rate_rad_s = (k.az_rate_rad_s + p.beta * r_az / dt).clamp(-max_rate, max_rate);
+            k.tilt_rate_rad_s =
+                (k.tilt_rate_rad_s + p.beta * r_tilt / dt).clamp(-max_rate, max_rate);
+            k.time_s = t;
+            k.last_seen_s = t;
+            k.hits += 1;
+            k.misses = 0;
+            k.confirmed |= k.hits >= p.confirm_hits;
+            k.bbox = o.bbox;
+            k.frame_index = d.frame_index;
+            k.image_offset_px = o.offset_px;
+        }
+        // Misses: tracks expected in this frame's view and not seen.
+        let half_w = (d.size.0 as f64 / 2.0 / d.focal_px.max(1e-9)).atan() * 0.9;
+        let half_h = (d.size.1 as f64 / 2.0 / d.focal_px.max(1e-9)).atan() * 0.9;
+        for (i, k) in self.tracks.iter_mut().enumerate() {
+            if self.used_track[i] {
+                continue;
+            }
+            let (az, tilt) = k.predict(t);
+            let in_view = wrap_angle(az - d.yaw_rad - d.pan_rad).abs() < half_w
+                && (tilt - d.tilt_rad).abs() < half_h;
+            if in_view {
+                k.misses += 1;
+            }
+            k.confidence = k.hits as f32 / (k.hits + k.misses) as f32;
+        }
+        let max_misses = p.max_misses;
+        self.tracks.retain(|k| {
+            let limit = if k.confirmed { max_misses } else { 2 };
+            k.misses <= limit && t - k.last_seen_s <= p.max_coast_s
+        });
+        for (j, o) in d.objects.iter().enumerate() {
+            if self.used_det[j] || self.tracks.len() >= MAX_TRACKS {
+                continue;
+            }
+            self.tracks.push(Track {
+                id: self.next_id,
+                az_rad: o.az_rad,
+                az_rate_rad_s: 0.0,
+                tilt_rad: o.tilt_rad,
+                tilt_rate_rad_s: 0.0,
+                time_s: t,
+                first_seen_s: t,
+                last_seen_s: t,
+                hits: 1,
+                misses: 0,
+                confidence: 1.0,
+                confirmed: p.confirm_hits <= 1,
+                bbox: o.bbox,
+                frame_index: d.frame_index,
+                image_offset_px: o.offset_px,
+            });
+            self.next_id += 1;
+        }
+        for k in &mut self.tracks {
+            k.confidence = k.hits as f32 / (k.hits + k.misses) as f32;
+        }
+    }
+
+    /// Copies the tracks into a world-model entry (no allocation once it has capacity).
+    pub fn write_into(&self, time_s: f64, out: &mut TrackSet) {
+        out.time_s = time_s;
+        out.tracks.clear();
+        out.tracks.extend_from_slice(&self.tracks);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set(t: f64, az: &[f64]) -> DetectionSet {
+        let mut d = DetectionSet::new();
+        d.time_s = t;
+        d.focal_px = 170.0;
+        d.size = (160, 120);
+        for &a in az {
+            d.objects.push(Detection {
+                az_rad: a,
+                ..Default::default()
+            });
+        }
+        d
+    }
+
+    #[test]
+    fn a_moving_target_is_confirmed_with_its_rate() {
+        let mut tr = Tracker::new(TrackerParams::default()).unwrap();
+        let rate = 5f64.to_radians();
+        for k in 0..20 {
+            let t = k as f64 * 0.05;
+            tr.update(&set(t, &[0.1 + rate * t]));
+        }
+        let k = tr.tracks()[0];
+        assert!(k.confirmed && k.hits == 20);
+        assert!(
+            (k.az_rate_rad_s - rate).abs() < 0.2f64.to_radians(),
+            "{}",
+            k.az_rate_rad_s
+        );
+        assert_eq!(tr.tracks().len(), 1);
+    }
+
+    #[test]
+    fn an_unseen_target_in_view_is_dropped_and_clutter_is_not_confirmed() {
+        let mut tr = Tracker::new(TrackerParams::default()).unwrap();
+        for k in 0..6 {
+            tr.update(&set(k as f64 * 0.05, &[0.0]));
+        }
+        // Clutter: a detection at a new place each frame never makes a confirmed track.
+        for k in 6..30 {
+            tr.update(&set(k as f64 * 0.05, &[0.05 + 0.08 * (k % 4) as f64]));
+        }
+        assert!(
+            tr.tracks().iter().all(|k| !k.confirmed),
+            "{:?}",
+            tr.tracks()
+        );
+    }
+}
