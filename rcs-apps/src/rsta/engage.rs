@@ -107,6 +107,9 @@ pub struct EngageParams {
     pub reacquire_gate_deg: f64,
     /// Give up after searching this long, s.
     pub search_s: f64,
+    /// A target predicted this far beyond the pan range cannot be centred: let it go
+    /// (it is leaving the field of regard), degrees.
+    pub reach_margin_deg: f64,
 }
 
 impl Default for EngageParams {
@@ -124,6 +127,7 @@ impl Default for EngageParams {
             search_dwell_s: 0.4,
             reacquire_gate_deg: 10.0,
             search_s: 1.2,
+            reach_margin_deg: 5.0,
         }
     }
 }
@@ -306,6 +310,17 @@ impl Engager {
             .max_by_key(|t| t.hits)
     }
 
+    /// Whether the target's prediction is beyond the pan range by the reach margin.
+    fn out_of_reach(&self, now_s: f64, at: &Pointing) -> bool {
+        let Some(t) = self.last else {
+            return false;
+        };
+        let pan = wrap_angle(t.predict(now_s).0 - at.yaw_rad).to_degrees();
+        let (a, b) = self.params.pan_range_deg;
+        let m = self.params.reach_margin_deg;
+        pan < a - m || pan > b + m
+    }
+
     /// One e-move cycle: the gaze goal to send.
     pub fn update(&mut self, now_s: f64, tracks: &TrackSet, at: &Pointing) -> GazeGoal {
         self.state.time_s = now_s;
@@ -353,7 +368,7 @@ impl Engager {
             self.start_scan(now_s, at, self.state.scan_index);
             return GazeGoal::Hold;
         };
-        if self.excluded(id) {
+        if self.excluded(id) || self.out_of_reach(now_s, at) {
             self.start_scan(now_s, at, self.state.scan_index);
             return GazeGoal::Hold;
         }

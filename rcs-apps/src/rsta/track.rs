@@ -191,8 +191,18 @@ pub struct TrackerParams {
     pub alpha: f64,
     /// Filter gain on the rate.
     pub beta: f64,
-    /// Largest angular rate a track may have, degrees per second.
+    /// Largest azimuth rate a track may have, degrees per second.
     pub max_rate_deg_s: f64,
+    /// Largest tilt rate a track may have, degrees per second (ground vehicles change
+    /// elevation slowly).
+    pub max_tilt_rate_deg_s: f64,
+    /// Detections centred higher than this above the horizon are ignored, degrees (a
+    /// ground vehicle seen from a mast is below the horizon; hills and sky are not).
+    pub max_elevation_deg: f64,
+    /// Detections whose box comes this close to the frame's border are ignored, pixels
+    /// (the detector's border artefacts; a vehicle entering the view is taken a few
+    /// frames later).
+    pub border_px: usize,
     /// Detections before a track is confirmed.
     pub confirm_hits: u32,
     /// Consecutive in-view misses that drop a confirmed track (a tentative one: 2).
@@ -211,6 +221,9 @@ impl Default for TrackerParams {
             alpha: 0.6,
             beta: 0.2,
             max_rate_deg_s: 40.0,
+            max_tilt_rate_deg_s: 2.0,
+            max_elevation_deg: 1.0,
+            border_px: 2,
             confirm_hits: 4,
             max_misses: 8,
             max_coast_s: 1.5,
@@ -256,6 +269,18 @@ impl TrackerParams {
             "must be positive",
         )?;
         check(
+            self.max_tilt_rate_deg_s >= 0.0 && self.max_tilt_rate_deg_s.is_finite(),
+            "max_tilt_rate_deg_s",
+            self.max_tilt_rate_deg_s,
+            "must be >= 0",
+        )?;
+        check(
+            self.max_elevation_deg.is_finite(),
+            "max_elevation_deg",
+            self.max_elevation_deg,
+            "must be finite",
+        )?;
+        check(
             self.confirm_hits >= 1,
             "confirm_hits",
             self.confirm_hits as f64,
@@ -286,6 +311,18 @@ pub struct Tracker {
     pairs: Vec<(f64, usize, usize)>,
     used_track: Vec<bool>,
     used_det: Vec<bool>,
+}
+
+impl TrackerParams {
+    /// Whether a detection may be a ground vehicle (elevation, distance from the border).
+    fn plausible(&self, d: &DetectionSet, o: &Detection) -> bool {
+        let b = self.border_px;
+        o.tilt_rad <= self.max_elevation_deg.to_radians()
+            && o.bbox.x0 >= b
+            && o.bbox.y0 >= b
+            && o.bbox.x1 + b < d.size.0
+            && o.bbox.y1 + b < d.size.1
+    }
 }
 
 impl Tracker {
@@ -341,7 +378,13 @@ impl Tracker {
         self.used_track.resize(self.tracks.len(), false);
         self.used_det.clear();
         self.used_det.resize(d.objects.len(), false);
+        for (j, o) in d.objects.iter().enumerate() {
+            if !p.plausible(d, o) {
+                self.used_det[j] = true;
+            }
+        }
         let max_rate = p.max_rate_deg_s.to_radians();
+        let max_tilt_rate = p.max_tilt_rate_deg_s.to_radians();
         for &(_, i, j) in &self.pairs {
             if self.used_track[i] || self.used_det[j] {
                 continue;
@@ -358,7 +401,7 @@ impl Tracker {
             k.tilt_rad = tilt_p + p.alpha * r_tilt;
             k.az_rate_rad_s = (k.az_rate_rad_s + p.beta * r_az / dt).clamp(-max_rate, max_rate);
             k.tilt_rate_rad_s =
-                (k.tilt_rate_rad_s + p.beta * r_tilt / dt).clamp(-max_rate, max_rate);
+                (k.tilt_rate_rad_s + p.beta * r_tilt / dt).clamp(-max_tilt_rate, max_tilt_rate);
             k.time_s = t;
             k.last_seen_s = t;
             k.hits += 1;
@@ -436,6 +479,12 @@ mod tests {
         for &a in az {
             d.objects.push(Detection {
                 az_rad: a,
+                bbox: PixelBox {
+                    x0: 70,
+                    y0: 50,
+                    x1: 90,
+                    y1: 70,
+                },
                 ..Default::default()
             });
         }
@@ -468,7 +517,8 @@ mod tests {
         }
         // Clutter: a detection at a new place each frame never makes a confirmed track.
         for k in 6..30 {
-            tr.update(&set(k as f64 * 0.05, &[0.05 + 0.08 * (k % 4) as f64]));
+            let spots = [0.3, -0.25, 0.2, -0.35, 0.35, -0.2];
+            tr.update(&set(k as f64 * 0.05, &[spots[k % 6]]));
         }
         assert!(
             tr.tracks().iter().all(|k| !k.confirmed),
