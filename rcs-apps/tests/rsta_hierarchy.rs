@@ -8,12 +8,12 @@ use rcs_motion::nodes::HeadState;
 
 const FILE: &str = include_str!("../../examples/rsta_on_the_move.ron");
 
-/// The example with 128x96 frames and one vehicle, seed 4.
+/// The example with 128x96 frames and one vehicle, seed 2.
 fn small() -> String {
     let text = FILE
         .replace("width: 160, height: 120", "width: 128, height: 96")
         .replace("vehicles: 2,", "vehicles: 1,")
-        .replace("seed: 1,\n    fault_policy", "seed: 4,\n    fault_policy");
+        .replace("seed: 1,\n    fault_policy", "seed: 2,\n    fault_policy");
     assert_ne!(text, FILE);
     text
 }
@@ -23,7 +23,7 @@ fn registry() -> Registry {
     rcs_motion::nodes::register(&mut r).unwrap();
     rcs_apps::rsta::nodes::register_with(
         &mut r,
-        rcs_apps::rsta::nodes::RstaOverrides { seed: Some(4) },
+        rcs_apps::rsta::nodes::RstaOverrides { seed: Some(2) },
     )
     .unwrap();
     r

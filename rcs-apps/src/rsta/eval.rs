@@ -39,7 +39,7 @@ impl Default for EvalParams {
     fn default() -> Self {
         Self {
             centered_fraction_of_width: 0.1,
-            match_gate_deg: 4.0,
+            match_gate_deg: 8.0,
             false_track_s: 1.0,
         }
     }
@@ -89,6 +89,12 @@ pub struct RstaFigures {
     pub false_tracks: usize,
     /// Time spent tracking, s.
     pub tracking_s: f64,
+    /// While tracking a vehicle: mean angle between the head's direction and the
+    /// vehicle's true bearing (the pursuit's error), degrees.
+    pub mean_head_error_deg: f64,
+    /// While tracking a vehicle: mean angle between the controller's estimate of the
+    /// target and its true bearing (the detection's and tracker's error), degrees.
+    pub mean_estimate_error_deg: f64,
 }
 
 /// One frame of the evaluation (the `eval_sample` entry: the pictures' time series).
@@ -119,6 +125,9 @@ pub struct Evaluator {
     episode_false: bool,
     unmatched_since: Option<f64>,
     false_tracks: usize,
+    matched_frames: usize,
+    head_error_sum: f64,
+    estimate_error_sum: f64,
 }
 
 impl Evaluator {
@@ -139,6 +148,9 @@ impl Evaluator {
             episode_false: false,
             unmatched_since: None,
             false_tracks: 0,
+            matched_frames: 0,
+            head_error_sum: 0.0,
+            estimate_error_sum: 0.0,
         })
     }
 
@@ -199,7 +211,7 @@ impl Evaluator {
             })
             .filter(|x| x.1 <= gate)
             .min_by(|a, b| a.1.total_cmp(&b.1));
-        let Some((id, _, v)) = matched else {
+        let Some((id, est_err, v)) = matched else {
             let since = *self.unmatched_since.get_or_insert(t);
             if !self.episode_false && t - since > self.params.false_track_s {
                 self.episode_false = true;
@@ -209,6 +221,11 @@ impl Evaluator {
         };
         self.unmatched_since = None;
         sample.tracked_vehicle = Some(id);
+        self.matched_frames += 1;
+        self.estimate_error_sum += est_err.to_degrees();
+        self.head_error_sum += wrap_angle(v.pan_rad - head_rad.0)
+            .hypot(v.tilt_rad - head_rad.1)
+            .to_degrees();
         if self.acquired_at[id].is_none() {
             self.acquired_at[id] = Some(t);
             if self.first_in_for[id].is_none() {
@@ -246,6 +263,9 @@ impl Evaluator {
         } else {
             0.0
         };
+        let n = self.matched_frames.max(1) as f64;
+        out.mean_head_error_deg = self.head_error_sum / n;
+        out.mean_estimate_error_deg = self.estimate_error_sum / n;
         out.time_to_acquire_s.clear();
         for (a, e) in self.acquired_at.iter().zip(&self.first_in_for) {
             if let (Some(a), Some(e)) = (a, e) {

@@ -102,8 +102,8 @@ impl DetectionSet {
             if o.bbox.area() as f64 > max_area {
                 continue;
             }
-            let x = (o.bbox.x0 + o.bbox.x1) as f64 / 2.0 - cx;
-            let y = (o.bbox.y0 + o.bbox.y1) as f64 / 2.0 - cy;
+            let (x, y) = centroid(imo, &o.bbox);
+            let (x, y) = (x - cx, y - cy);
             let (dp, dt) = rcs_motion::gaze::image_offset_to_angles(x, y, focal_px);
             self.objects.push(Detection {
                 bbox: o.bbox,
@@ -115,6 +115,31 @@ impl DetectionSet {
             });
         }
     }
+}
+
+/// The centroid of the flagged pixels of the detector's mask inside `b` (the box's
+/// centre when the mask is not the frame's size or empty there): steadier than the box
+/// centre when a box takes in a few stray pixels.
+fn centroid(imo: &ImoDetections, b: &PixelBox) -> (f64, f64) {
+    let centre = ((b.x0 + b.x1) as f64 / 2.0, (b.y0 + b.y1) as f64 / 2.0);
+    let m = &imo.mask;
+    if b.x1 >= m.width() || b.y1 >= m.height() {
+        return centre;
+    }
+    let (mut n, mut sx, mut sy) = (0usize, 0usize, 0usize);
+    for y in b.y0..=b.y1 {
+        for (i, &v) in m.row(y)[b.x0..=b.x1].iter().enumerate() {
+            if v != 0 {
+                n += 1;
+                sx += b.x0 + i;
+                sy += y;
+            }
+        }
+    }
+    if n == 0 {
+        return centre;
+    }
+    (sx as f64 / n as f64, sy as f64 / n as f64)
 }
 
 /// One tracked target (an entry of the `tracks` world-model entry).
@@ -218,8 +243,8 @@ impl Default for TrackerParams {
         Self {
             gate_deg: 3.0,
             gate_growth_deg_s: 8.0,
-            alpha: 0.6,
-            beta: 0.2,
+            alpha: 0.35,
+            beta: 0.1,
             max_rate_deg_s: 40.0,
             max_tilt_rate_deg_s: 2.0,
             max_elevation_deg: 1.0,
