@@ -107,6 +107,9 @@ pub struct EngageParams {
     pub reacquire_gate_deg: f64,
     /// Give up after searching this long, s.
     pub search_s: f64,
+    /// Pursuit starts when the head is on the target, or this long after the saccade
+    /// began (a target at the edge of the pan range is never quite reached), s.
+    pub acquire_s: f64,
     /// A target predicted this far beyond the pan range cannot be centred: let it go
     /// (it is leaving the field of regard), degrees.
     pub reach_margin_deg: f64,
@@ -128,6 +131,7 @@ impl Default for EngageParams {
             reacquire_gate_deg: 10.0,
             search_s: 1.2,
             reach_margin_deg: 5.0,
+            acquire_s: 0.5,
         }
     }
 }
@@ -165,6 +169,7 @@ impl EngageParams {
             ("search_dwell_s", self.search_dwell_s),
             ("reacquire_gate_deg", self.reacquire_gate_deg),
             ("search_s", self.search_s),
+            ("acquire_s", self.acquire_s),
         ] {
             check(v > 0.0 && v.is_finite(), name, v, "must be positive")?;
         }
@@ -404,7 +409,10 @@ impl Engager {
             let (az, tilt) = t.predict(now_s);
             let err = wrap_angle(az - at.yaw_rad - at.head_rad.0).hypot(tilt - at.head_rad.1);
             match self.state.mode {
-                EngageMode::Acquiring if err < p.on_target_deg.to_radians() => {
+                EngageMode::Acquiring
+                    if err < p.on_target_deg.to_radians()
+                        || now_s - self.state.mode_since_s >= p.acquire_s =>
+                {
                     self.set_mode(EngageMode::Tracking, now_s);
                     self.state.pursuit_since_s = Some(now_s);
                 }
