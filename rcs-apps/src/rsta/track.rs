@@ -221,8 +221,9 @@ pub struct TrackerParams {
     /// Largest tilt rate a track may have, degrees per second (ground vehicles change
     /// elevation slowly).
     pub max_tilt_rate_deg_s: f64,
-    /// Detections centred higher than this above the horizon are ignored, degrees (a
-    /// ground vehicle seen from a mast is below the horizon; hills and sky are not).
+    /// Detections whose box's top edge is higher than this above the horizon are
+    /// ignored, degrees: a ground vehicle seen from a mast about as high as the vehicle
+    /// reaches the horizon at most; the hills behind it and the sky rise above it.
     pub max_elevation_deg: f64,
     /// Detections whose box comes this close to the frame's border are ignored, pixels
     /// (the detector's border artefacts; a vehicle entering the view is taken a few
@@ -247,7 +248,7 @@ impl Default for TrackerParams {
             beta: 0.1,
             max_rate_deg_s: 40.0,
             max_tilt_rate_deg_s: 2.0,
-            max_elevation_deg: 1.0,
+            max_elevation_deg: 2.5,
             border_px: 2,
             confirm_hits: 4,
             max_misses: 8,
@@ -342,7 +343,9 @@ impl TrackerParams {
     /// Whether a detection may be a ground vehicle (elevation, distance from the border).
     fn plausible(&self, d: &DetectionSet, o: &Detection) -> bool {
         let b = self.border_px;
-        o.tilt_rad <= self.max_elevation_deg.to_radians()
+        let cy = (d.size.1 as f64 - 1.0) / 2.0;
+        let top = d.tilt_rad - ((o.bbox.y0 as f64 - cy) / d.focal_px.max(1e-9)).atan();
+        top <= self.max_elevation_deg.to_radians()
             && o.bbox.x0 >= b
             && o.bbox.y0 >= b
             && o.bbox.x1 + b < d.size.0
@@ -506,7 +509,7 @@ mod tests {
                 az_rad: a,
                 bbox: PixelBox {
                     x0: 70,
-                    y0: 50,
+                    y0: 58,
                     x1: 90,
                     y1: 70,
                 },
