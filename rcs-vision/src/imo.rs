@@ -1,30 +1,34 @@
-//! Independent-motion detection from a moving camera (Nelson's qualitative method, the
-//! paper's section 4.1.2).
+//! Independent-motion detection from a moving camera (after Nelson's qualitative
+//! method, the paper's section 4.1.2).
 //!
-//! A camera that translates sees the static world flow away from the focus of expansion
-//! (FOE): the flow at p is `k (p - foe)` plus the (small) rotational part, with `k >= 0`
-//! the inverse time to contact. With only the *normal* flow (the component along the
-//! gradient, from the spatio-temporal gradients) this constrains the sign of the
-//! normal flow, and, once a bound on `k` is known, its size: Nelson's constraint ray.
-//! [`ImoDetector`] per frame:
+//! A static world seen by a camera that translates and rotates over terrain moves in
+//! the image as one smooth field: rotation plus the parallax of the ground plane
+//! (a homography) and, above the horizon, rotation alone (the far field). Pixels whose
+//! normal flow is inconsistent with that field over several frames are independently
+//! moving. [`ImoDetector`] per frame:
 //!
-//! 1. removes the camera's rotation (the dominant image motion, estimated with the
-//!    stabilizer's [`MotionEstimator`] without scale, favouring the horizon) by warping
-//!    the previous frame onto the current one, at the working pyramid level;
+//! 1. removes the camera's dominant image motion (estimated with the stabilizer's
+//!    [`MotionEstimator`] without scale, favouring the horizon) by warping the
+//!    previous frame onto the current one, at the working pyramid level;
 //! 2. computes normal flow from spatio-temporal gradients where the gradient is strong;
-//! 3. votes for the FOE: each region of a `blocks x blocks` grid keeps a histogram of
-//!    normal-flow directions in 8 bins (the paper's coarse 4x4 motion field quantized to
-//!    8 directions), and each candidate FOE (a `foe_candidates` square grid, refined
-//!    around the winner) scores the directions consistent with expansion from it;
-//! 4. bounds the expansion rate `k` per row band from the data (robust mean plus a
-//!    margin), and flags pixels whose normal flow points towards the FOE, or is larger
-//!    than any static point at that row could produce;
-//! 5. accumulates the flags over time (a leaky per-pixel evidence), closes small gaps,
-//!    labels connected components, and reports those that are large enough and seen
-//!    for `min_age` frames as objects with a box and a score ([`ImoDetections`]).
+//! 3. fits the ego-motion of the ground: the 8-parameter planar flow (the instantaneous
+//!    homography `u = a0 + a1 x + a2 y + a6 x^2 + a7 x y`, `v = a3 + a4 x + a5 y +
+//!    a6 x y + a7 y^2`) to the normal-flow constraints by iteratively reweighted least
+//!    squares (Tukey weights, scale from the median absolute residual), then warps the
+//!    previous frame by the fitted field and refines it once more (one Gauss-Newton
+//!    registration step, so large ground motion near the camera is linearised well);
+//! 4. scores each pixel by its residual normal flow (pixels per frame, the temporal
+//!    residual divided by the gradient magnitude), the smaller of the residual to the
+//!    ground model and to the far field (no motion left after step 1), and
+//!    accumulates it over time in a leaky per-pixel evidence (Nelson's test of
+//!    consistency over time: noise does not persist, a moving object does);
+//! 5. thresholds the evidence with hysteresis (components of pixels above the low
+//!    threshold that hold a pixel above the high one), joins pixels within
+//!    `close_radius`, merges components whose boxes come within `merge_gap`, and
+//!    reports those large enough and seen for `min_age` frames ([`ImoDetections`]).
 //!
-//! Detection is qualitative: a vehicle driving straight away from the FOE at the speed
-//! of the ground around it is indistinguishable from the ground.
+//! Detection is qualitative: a vehicle driving straight along its line of sight at the
+//! speed of the ground around it is indistinguishable from the ground.
 
 use crate::error::{Result, VisionError};
 use crate::image::{Image, ImageView, check_size};
@@ -61,6 +65,22 @@ impl PixelBox {
         let inter = ((x1 + 1 - x0) * (y1 + 1 - y0)) as f64;
         inter / (self.area() as f64 + o.area() as f64 - inter)
     }
+
+    fn union(&self, o: &Self) -> Self {
+        Self {
+            x0: self.x0.min(o.x0),
+            y0: self.y0.min(o.y0),
+            x1: self.x1.max(o.x1),
+            y1: self.y1.max(o.y1),
+        }
+    }
+
+    fn near(&self, o: &Self, gap: usize) -> bool {
+        self.x0 <= o.x1 + gap
+            && o.x0 <= self.x1 + gap
+            && self.y0 <= o.y1 + gap
+            && o.y0 <= self.y1 + gap
+    }
 }
 
 /// One independently moving object.
@@ -68,10 +88,18 @@ impl PixelBox {
 pub struct ImoObject {
     /// Bounding box, full-resolution pixels.
     pub bbox: PixelBox,
+    /// Centroid of its flagged pixels, full-resolution pixels.
+    pub centroid: (f64, f64),
     /// Flagged pixels (full resolution, approximate).
     pub area: usize,
+    /// Mean residual normal flow of its pixels with a usable gradient, full-resolution
+    /// pixels per frame (how fast it moves against the ego-motion, along gradients).
+    pub mean_residual_px: f32,
     /// Mean evidence of its pixels (higher: more frames, stronger violations).
     pub score: f32,
+    /// Confidence in 0..=1: the score against twice the high threshold, times the age
+    /// against twice `min_age`, each capped at 1.
+    pub confidence: f32,
     /// Consecutive frames it has been seen.
     pub age: u32,
 }
@@ -81,7 +109,8 @@ pub struct ImoObject {
 pub struct ImoDetections {
     /// Index of the frame (0 for the first frame given).
     pub frame_index: u64,
-    /// The focus of expansion found, full-resolution pixels (`None` before two frames).
+    /// The focus of expansion of the fitted ground flow, full-resolution pixels (`None`
+    /// before two frames, or when the fitted field has no zero near the image).
     pub foe: Option<(f64, f64)>,
     /// The camera motion removed (previous from current), when estimated.
     pub camera_motion: Option<Similarity>,
@@ -120,24 +149,38 @@ pub const MAX_OBJECTS: usize = 32;
 pub struct ImoParams {
     /// Pyramid level the detector works at (0 full resolution, 1 half).
     pub working_level: usize,
-    /// Remove the camera rotation before testing (true), or assume a stabilized input.
+    /// Remove the camera's dominant motion with the feature tracker before the dense
+    /// fit (true), or assume a stabilized input.
     pub compensate_rotation: bool,
     /// Smallest gradient magnitude with a usable normal flow, grey levels per pixel.
     pub min_gradient: f32,
-    /// Regions per side of the coarse motion field.
-    pub blocks: usize,
-    /// Candidate FOE positions per side of the first Hough grid.
-    pub foe_candidates: usize,
-    /// Refinements of the FOE around the winner (each halves the spacing).
-    pub foe_refine_steps: usize,
-    /// Slack on the constraint, pixels per frame at the working level.
+    /// Fit the ground model on every `fit_stride`-th pixel of every `fit_stride`-th row.
+    pub fit_stride: usize,
+    /// Reweighting iterations of the robust fit.
+    pub fit_iterations: usize,
+    /// Registration passes of the ground model (1: fit once; 2: warp by the fit and
+    /// refine).
+    pub registration_passes: usize,
+    /// Also accept the far field (no motion left after the feature-based compensation):
+    /// a pixel's residual is the smaller of the two.
+    pub far_field: bool,
+    /// Slack on the residual normal flow, pixels per frame at the working level.
     pub violation_px: f32,
-    /// Margin on the estimated expansion-rate bound (multiplies the spread).
-    pub rate_margin: f32,
+    /// Largest residual one frame adds to the evidence, pixels per frame at the
+    /// working level.
+    pub residual_cap_px: f32,
+    /// Gradient magnitude (grey levels per pixel) above which a pixel's residual
+    /// counts fully; weaker gradients count with `(g / gradient_ref)^2`.
+    pub gradient_ref: f32,
+    /// Radius of the window the per-frame violations are averaged over, pixels at the
+    /// working level (0: none).
+    pub pool_radius: usize,
     /// Evidence decay per frame (0: no memory, towards 1: long memory).
     pub persistence: f32,
-    /// Evidence needed to flag a pixel.
-    pub evidence_threshold: f32,
+    /// Evidence a component needs somewhere to be an object (hysteresis, high).
+    pub evidence_high: f32,
+    /// Evidence a pixel needs to belong to an object (hysteresis, low).
+    pub evidence_low: f32,
     /// Smallest object, pixels at the working level.
     pub min_area: usize,
     /// Frames an object must be seen before it is reported.
@@ -153,18 +196,22 @@ impl Default for ImoParams {
         Self {
             working_level: 1,
             compensate_rotation: true,
-            min_gradient: 6.0,
-            blocks: 4,
-            foe_candidates: 4,
-            foe_refine_steps: 3,
-            violation_px: 0.3,
-            rate_margin: 3.0,
+            min_gradient: 4.0,
+            fit_stride: 2,
+            fit_iterations: 4,
+            registration_passes: 2,
+            far_field: true,
+            violation_px: 0.2,
+            residual_cap_px: 1.0,
+            gradient_ref: 16.0,
+            pool_radius: 1,
             persistence: 0.6,
-            evidence_threshold: 1.2,
+            evidence_high: 0.6,
+            evidence_low: 0.2,
             min_area: 12,
             min_age: 2,
-            close_radius: 2,
-            merge_gap: 3,
+            close_radius: 1,
+            merge_gap: 2,
         }
     }
 }
@@ -192,32 +239,43 @@ impl ImoParams {
         if !(self.min_gradient.is_finite() && self.min_gradient > 0.0) {
             return bad("min_gradient", self.min_gradient.to_string(), "must be > 0");
         }
-        if self.blocks == 0 || self.blocks > 16 {
-            return bad("blocks", self.blocks.to_string(), "must be 1..=16");
+        if self.fit_stride == 0 || self.fit_stride > 8 {
+            return bad("fit_stride", self.fit_stride.to_string(), "must be 1..=8");
         }
-        if self.foe_candidates < 2 || self.foe_candidates > 32 {
+        if self.fit_iterations == 0 || self.fit_iterations > 20 {
             return bad(
-                "foe_candidates",
-                self.foe_candidates.to_string(),
-                "must be 2..=32",
+                "fit_iterations",
+                self.fit_iterations.to_string(),
+                "must be 1..=20",
             );
         }
-        if self.foe_refine_steps > 8 {
+        if self.registration_passes == 0 || self.registration_passes > 4 {
             return bad(
-                "foe_refine_steps",
-                self.foe_refine_steps.to_string(),
-                "must be 0..=8",
+                "registration_passes",
+                self.registration_passes.to_string(),
+                "must be 1..=4",
             );
         }
-        if !(self.violation_px.is_finite() && self.violation_px >= 0.0) {
+        for (name, v) in [
+            ("violation_px", self.violation_px),
+            ("evidence_low", self.evidence_low),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(name, v.to_string(), "must be >= 0");
+            }
+        }
+        if !(self.residual_cap_px.is_finite() && self.residual_cap_px > 0.0) {
             return bad(
-                "violation_px",
-                self.violation_px.to_string(),
-                "must be >= 0",
+                "residual_cap_px",
+                self.residual_cap_px.to_string(),
+                "must be > 0",
             );
         }
-        if !(self.rate_margin.is_finite() && self.rate_margin >= 0.0) {
-            return bad("rate_margin", self.rate_margin.to_string(), "must be >= 0");
+        if !(self.gradient_ref.is_finite() && self.gradient_ref > 0.0) {
+            return bad("gradient_ref", self.gradient_ref.to_string(), "must be > 0");
+        }
+        if self.pool_radius > 8 {
+            return bad("pool_radius", self.pool_radius.to_string(), "must be 0..=8");
         }
         if !(0.0..1.0).contains(&self.persistence) {
             return bad(
@@ -226,11 +284,18 @@ impl ImoParams {
                 "must be in 0..1",
             );
         }
-        if !(self.evidence_threshold.is_finite() && self.evidence_threshold > 0.0) {
+        if !(self.evidence_high.is_finite() && self.evidence_high > 0.0) {
             return bad(
-                "evidence_threshold",
-                self.evidence_threshold.to_string(),
+                "evidence_high",
+                self.evidence_high.to_string(),
                 "must be > 0",
+            );
+        }
+        if self.evidence_low > self.evidence_high {
+            return bad(
+                "evidence_low",
+                self.evidence_low.to_string(),
+                "must be <= evidence_high",
             );
         }
         if self.close_radius > 8 {
@@ -262,13 +327,17 @@ impl ImoParams {
             "working_level" => self.working_level = num("working_level", value)?,
             "compensate_rotation" => self.compensate_rotation = num("compensate_rotation", value)?,
             "min_gradient" => self.min_gradient = num("min_gradient", value)?,
-            "blocks" => self.blocks = num("blocks", value)?,
-            "foe_candidates" => self.foe_candidates = num("foe_candidates", value)?,
-            "foe_refine_steps" => self.foe_refine_steps = num("foe_refine_steps", value)?,
+            "fit_stride" => self.fit_stride = num("fit_stride", value)?,
+            "fit_iterations" => self.fit_iterations = num("fit_iterations", value)?,
+            "registration_passes" => self.registration_passes = num("registration_passes", value)?,
+            "far_field" => self.far_field = num("far_field", value)?,
             "violation_px" => self.violation_px = num("violation_px", value)?,
-            "rate_margin" => self.rate_margin = num("rate_margin", value)?,
+            "residual_cap_px" => self.residual_cap_px = num("residual_cap_px", value)?,
+            "gradient_ref" => self.gradient_ref = num("gradient_ref", value)?,
+            "pool_radius" => self.pool_radius = num("pool_radius", value)?,
             "persistence" => self.persistence = num("persistence", value)?,
-            "evidence_threshold" => self.evidence_threshold = num("evidence_threshold", value)?,
+            "evidence_high" => self.evidence_high = num("evidence_high", value)?,
+            "evidence_low" => self.evidence_low = num("evidence_low", value)?,
             "min_area" => self.min_area = num("min_area", value)?,
             "min_age" => self.min_age = num("min_age", value)?,
             "close_radius" => self.close_radius = num("close_radius", value)?,
@@ -285,7 +354,276 @@ impl ImoParams {
     }
 }
 
-const ROW_BANDS: usize = 16;
+/// The instantaneous planar flow (8 parameters) in coordinates normalised about the
+/// image centre: `xn = (x - cx) / half`, likewise `yn`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct PlanarFlow {
+    a: [f64; 8],
+}
+
+impl PlanarFlow {
+    #[inline]
+    fn flow(&self, xn: f64, yn: f64) -> (f64, f64) {
+        let a = &self.a;
+        let q = a[6] * xn + a[7] * yn;
+        (
+            a[0] + a[1] * xn + a[2] * yn + q * xn,
+            a[3] + a[4] * xn + a[5] * yn + q * yn,
+        )
+    }
+
+    fn to_f32(self) -> [f32; 8] {
+        std::array::from_fn(|k| self.a[k] as f32)
+    }
+
+    fn add(&mut self, d: &Self) {
+        for (a, b) in self.a.iter_mut().zip(&d.a) {
+            *a += b;
+        }
+    }
+
+    /// The point where the flow vanishes (Newton from the centre), if it converges
+    /// within `limit` (normalised units).
+    fn zero(&self, limit: f64) -> Option<(f64, f64)> {
+        let a = &self.a;
+        let (mut x, mut y) = (0.0f64, 0.0f64);
+        for _ in 0..12 {
+            let (u, v) = self.flow(x, y);
+            let (j11, j12) = (a[1] + 2.0 * a[6] * x + a[7] * y, a[2] + a[7] * x);
+            let (j21, j22) = (a[4] + a[6] * y, a[5] + a[6] * x + 2.0 * a[7] * y);
+            let det = j11 * j22 - j12 * j21;
+            if det.abs() < 1e-12 {
+                return None;
+            }
+            let dx = (j22 * u - j12 * v) / det;
+            let dy = (j11 * v - j21 * u) / det;
+            x -= dx;
+            y -= dy;
+            if !(x.abs() <= limit && y.abs() <= limit) {
+                return None;
+            }
+            if dx.abs() + dy.abs() < 1e-6 {
+                return Some((x, y));
+            }
+        }
+        None
+    }
+}
+
+/// One normal-flow constraint for the fit: normalised position, unit gradient and
+/// normal speed.
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    row: u32,
+    xn: f32,
+    yn: f32,
+    nx: f32,
+    ny: f32,
+    s: f32,
+}
+
+impl Sample {
+    #[inline]
+    fn basis(&self) -> [f32; 8] {
+        let (x, y, nx, ny) = (self.xn, self.yn, self.nx, self.ny);
+        let r = nx * x + ny * y;
+        [nx, nx * x, nx * y, ny, ny * x, ny * y, r * x, r * y]
+    }
+
+    #[inline]
+    fn residual(&self, m: &[f32; 8]) -> f32 {
+        let b = self.basis();
+        let mut p = 0.0;
+        for k in 0..8 {
+            p += b[k] * m[k];
+        }
+        self.s - p
+    }
+}
+
+/// The ground model uses every term of the planar flow.
+const GROUND_TERMS: [bool; 8] = [true; 8];
+/// The far field, a thin band above the ground, what is left of the rotation after the
+/// compensation: a translation and a shear along the band (terms in `y` are poorly
+/// constrained by a band a few rows high).
+const FAR_TERMS: [bool; 8] = [true, true, false, true, true, false, false, false];
+
+/// Solves the symmetric system `m x = b` (upper triangle filled) by Gaussian
+/// elimination with partial pivoting; `None` when singular.
+#[allow(clippy::needless_range_loop)] // matrix code reads better indexed
+fn solve8(m: &mut [[f64; 8]; 8], b: &mut [f64; 8]) -> Option<[f64; 8]> {
+    for i in 0..8 {
+        for j in 0..i {
+            m[i][j] = m[j][i];
+        }
+    }
+    let trace: f64 = (0..8).map(|i| m[i][i]).sum();
+    if trace.is_nan() || trace <= 0.0 {
+        return None;
+    }
+    for (i, row) in m.iter_mut().enumerate() {
+        row[i] += 1e-9 * trace;
+    }
+    for c in 0..8 {
+        let p = (c..8).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        if m[p][c].abs() < 1e-12 * trace {
+            return None;
+        }
+        m.swap(c, p);
+        b.swap(c, p);
+        for r in c + 1..8 {
+            let f = m[r][c] / m[c][c];
+            if f == 0.0 {
+                continue;
+            }
+            for k in c..8 {
+                m[r][k] -= f * m[c][k];
+            }
+            b[r] -= f * b[c];
+        }
+    }
+    let mut x = [0.0f64; 8];
+    for r in (0..8).rev() {
+        let mut acc = b[r];
+        for k in r + 1..8 {
+            acc -= m[r][k] * x[k];
+        }
+        x[r] = acc / m[r][r];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Robust fit of the planar flow to the samples (IRLS with Tukey weights, scale from
+/// the median absolute residual, starting from no motion). `scratch` holds residuals.
+#[allow(clippy::needless_range_loop)] // matrix code reads better indexed
+fn fit_planar(
+    samples: &[Sample],
+    free: &[bool; 8],
+    iterations: usize,
+    scratch: &mut Vec<f32>,
+) -> (PlanarFlow, f32) {
+    let mut model = [0.0f32; 8];
+    let mut best = PlanarFlow::default();
+    let mut sigma = f32::INFINITY;
+    if samples.len() < 16 {
+        return (best, sigma);
+    }
+    for _ in 0..iterations {
+        scratch.clear();
+        scratch.extend(samples.iter().map(|s| s.residual(&model).abs()));
+        let mid = scratch.len() / 2;
+        let (_, med, _) = scratch.select_nth_unstable_by(mid, f32::total_cmp);
+        sigma = (1.4826 * *med).max(0.02);
+        let inv_c = 1.0 / (4.685 * sigma);
+        let mut m = [[0.0f64; 8]; 8];
+        let mut b = [0.0f64; 8];
+        for s in samples {
+            let u = s.residual(&model) * inv_c;
+            if u.abs() >= 1.0 {
+                continue;
+            }
+            let w = (1.0 - u * u) * (1.0 - u * u);
+            let phi = s.basis();
+            let mut row = [0.0f32; 8];
+            for k in 0..8 {
+                row[k] = w * phi[k];
+            }
+            for i in 0..8 {
+                let ri = row[i] as f64;
+                for j in i..8 {
+                    m[i][j] += ri * phi[j] as f64;
+                }
+                b[i] += ri * s.s as f64;
+            }
+        }
+        for k in 0..8 {
+            if !free[k] {
+                for j in 0..8 {
+                    m[k][j] = 0.0;
+                    m[j][k] = 0.0;
+                }
+                m[k][k] = 1.0;
+                b[k] = 0.0;
+            }
+        }
+        match solve8(&mut m, &mut b) {
+            Some(x) => {
+                best.a = x;
+                for k in 0..8 {
+                    model[k] = x[k] as f32;
+                }
+            }
+            None => break,
+        }
+    }
+    (best, sigma)
+}
+
+/// The row splitting the far field (above) from the ground (below) that minimises the
+/// truncated squared residuals of the two models; `cost` is scratch.
+fn best_split(
+    samples: &[Sample],
+    far: &[f32; 8],
+    ground: &[f32; 8],
+    c: f32,
+    rows: usize,
+    cost: &mut Vec<[f32; 2]>,
+) -> usize {
+    cost.clear();
+    cost.resize(rows, [0.0; 2]);
+    let c2 = c * c;
+    for smp in samples {
+        let (rf, rg) = (smp.residual(far), smp.residual(ground));
+        let e = &mut cost[smp.row as usize];
+        e[0] += (rf * rf).min(c2);
+        e[1] += (rg * rg).min(c2);
+    }
+    // Total = sum of far costs above the split + ground costs from it on.
+    let mut total: f32 = cost.iter().map(|e| e[1]).sum();
+    let (mut best, mut best_total) = (0, total);
+    for (y, e) in cost.iter().enumerate() {
+        total += e[0] - e[1];
+        if total < best_total {
+            best_total = total;
+            best = y + 1;
+        }
+    }
+    best
+}
+
+/// Per-component statistics (working level).
+#[derive(Clone, Copy, Debug, Default)]
+struct Comp {
+    bbox: PixelBox,
+    area: usize,
+    evidence: f32,
+    sx: f64,
+    sy: f64,
+    residual: f32,
+    residual_n: usize,
+    strong: bool,
+}
+
+impl Comp {
+    fn absorb(&mut self, o: &Self) {
+        self.bbox = self.bbox.union(&o.bbox);
+        self.area += o.area;
+        self.evidence += o.evidence;
+        self.sx += o.sx;
+        self.sy += o.sy;
+        self.residual += o.residual;
+        self.residual_n += o.residual_n;
+        self.strong |= o.strong;
+    }
+}
+
+fn find(parent: &mut [u32], mut a: u32) -> u32 {
+    while parent[a as usize] != a {
+        parent[a as usize] = parent[parent[a as usize] as usize];
+        a = parent[a as usize];
+    }
+    a
+}
 
 /// The detector (module docs). One call of [`ImoDetector::process`] per frame; buffers
 /// are made on the first frames and reused.
@@ -294,19 +632,26 @@ pub struct ImoDetector {
     params: ImoParams,
     estimator: MotionEstimator,
     frame_index: u64,
-    level: usize,
     warped: Image<u8>,
     speed: Image<f32>,
-    gx: Image<f32>,
-    gy: Image<f32>,
+    row_cost: Vec<[f32; 2]>,
+    grad: Image<f32>,
+    viol: Image<f32>,
+    pool_tmp: Image<f32>,
+    nx: Image<f32>,
+    ny: Image<f32>,
+    residual: Image<f32>,
     evidence: Image<f32>,
     flags: Image<u8>,
     labels: Image<u32>,
     parent: Vec<u32>,
     remap: Vec<u32>,
-    comps: Vec<(PixelBox, usize, f32)>,
+    comps: Vec<Comp>,
+    groups: Vec<u32>,
+    reported: Vec<bool>,
+    samples: Vec<Sample>,
+    scratch: Vec<f32>,
     prev_objects: Vec<ImoObject>,
-    hist: Vec<[f32; 8]>,
 }
 
 impl ImoDetector {
@@ -316,37 +661,57 @@ impl ImoDetector {
     /// [`VisionError::InvalidParameter`] when the parameters do not validate.
     pub fn new(params: ImoParams) -> Result<Self> {
         params.validate()?;
+        // A rough alignment is enough: the dense fit refines it.
         let est = StabilizeParams {
-            fit_scale: false,
-            horizon_weight: 20.0,
+            fit_scale: true,
+            horizon_weight: 2.0,
             horizon_fraction: 0.42,
-            features_per_strip: 2,
-            inlier_threshold_px: 0.5,
+            features_per_strip: 4,
+            inlier_threshold_px: 1.0,
+            min_inliers: 5,
             ..StabilizeParams::default()
         };
         Ok(Self {
             params,
             estimator: MotionEstimator::new(est)?,
             frame_index: 0,
-            level: 0,
             warped: Image::new(0, 0),
             speed: Image::new(0, 0),
-            gx: Image::new(0, 0),
-            gy: Image::new(0, 0),
+            row_cost: Vec::new(),
+            grad: Image::new(0, 0),
+            viol: Image::new(0, 0),
+            pool_tmp: Image::new(0, 0),
+            nx: Image::new(0, 0),
+            ny: Image::new(0, 0),
+            residual: Image::new(0, 0),
             evidence: Image::new(0, 0),
             flags: Image::new(0, 0),
             labels: Image::new(0, 0),
             parent: Vec::new(),
             remap: Vec::new(),
             comps: Vec::new(),
+            groups: Vec::new(),
+            reported: Vec::new(),
+            samples: Vec::new(),
+            scratch: Vec::new(),
             prev_objects: Vec::with_capacity(MAX_OBJECTS),
-            hist: Vec::new(),
         })
     }
 
     /// The parameters.
     pub fn params(&self) -> &ImoParams {
         &self.params
+    }
+
+    /// The per-pixel evidence after the last frame, at the working level.
+    pub fn evidence(&self) -> ImageView<'_, f32> {
+        self.evidence.view()
+    }
+
+    /// The residual normal flow of the last frame (working-level pixels per frame, NaN
+    /// where the gradient is too weak), at the working level.
+    pub fn residual(&self) -> ImageView<'_, f32> {
+        self.residual.view()
     }
 
     /// Starts a new sequence.
@@ -365,10 +730,10 @@ impl ImoDetector {
     pub fn process(&mut self, frame: &ImageView<'_, u8>, out: &mut ImoDetections) -> Result<()> {
         let first = self.estimator.frame_size().is_none();
         let (w, h) = frame.size();
-        if !first && self.evidence_full_size() != (w, h) {
+        if !first && self.estimator.frame_size() != Some((w, h)) {
             check_size(
                 &format!("frame {}", self.frame_index),
-                self.evidence_full_size(),
+                self.estimator.frame_size().unwrap_or((0, 0)),
                 (w, h),
             )?;
         }
@@ -381,16 +746,19 @@ impl ImoDetector {
         out.foe = None;
         out.camera_motion = motion.map(|m| m.prev_from_cur);
         out.mask.resize(w, h);
-        let (cur_pyr, prev_pyr) = self.estimator.pyramids();
-        self.level = self.params.working_level.min(cur_pyr.len() - 1);
-        let level = self.level;
-        let (lw, lh) = cur_pyr[level].size();
+        let levels = self.estimator.pyramids().0.len();
+        let level = self.params.working_level.min(levels - 1);
+        let (lw, lh) = self.estimator.pyramids().0[level].size();
         if first {
             for img in [
                 &mut self.speed,
-                &mut self.gx,
-                &mut self.gy,
+                &mut self.nx,
+                &mut self.ny,
+                &mut self.residual,
                 &mut self.evidence,
+                &mut self.grad,
+                &mut self.viol,
+                &mut self.pool_tmp,
             ] {
                 img.resize(lw, lh);
                 img.fill(0.0);
@@ -402,254 +770,186 @@ impl ImoDetector {
             self.prev_objects.clear();
             return Ok(());
         }
-        // 1. Previous frame warped onto the current one at the working level.
         let mut s = motion.map_or(Similarity::IDENTITY, |m| m.prev_from_cur);
         for _ in 0..level {
             s = s.rescaled(0.5, -0.25);
         }
-        let cur = &cur_pyr[level];
-        warp_similarity_into(&prev_pyr[level].view(), &s, &mut self.warped.view_mut(), 0);
-        let border = {
-            let corners = [
-                (0.0, 0.0),
-                (lw as f64, 0.0),
-                (0.0, lh as f64),
-                (lw as f64, lh as f64),
-            ];
-            corners
-                .iter()
-                .map(|&(x, y)| {
-                    let (u, v) = s.apply(x, y);
-                    (u - x).abs().max((v - y).abs())
-                })
-                .fold(0.0f64, f64::max)
-                .ceil() as usize
-                + 2
-        };
-        // 2. Normal flow and the direction histograms.
         let p = self.params.clone();
-        let nb = p.blocks;
-        self.hist.clear();
-        self.hist.resize(nb * nb, [0.0; 8]);
-        let min_g2 = p.min_gradient * p.min_gradient;
-        let (x_lo, x_hi) = (border.min(lw / 2), lw.saturating_sub(border).max(lw / 2));
-        let (y_lo, y_hi) = (border.min(lh / 2), lh.saturating_sub(border).max(lh / 2));
-        for y in 0..lh {
-            let sp = self.speed.row_mut(y);
-            if y < y_lo.max(1) || y > y_hi.min(lh - 1) || y + 1 >= lh {
-                sp.fill(f32::NAN);
-                continue;
-            }
-            let (c0, c1, c2) = (cur.row(y - 1), cur.row(y), cur.row(y + 1));
-            let (w0, w1, w2) = (
-                self.warped.row(y - 1),
-                self.warped.row(y),
-                self.warped.row(y + 1),
+        let (cxc, cyc) = ((lw as f64 - 1.0) / 2.0, (lh as f64 - 1.0) / 2.0);
+        let half = lw.max(lh) as f64 / 2.0;
+        // 1.-3. Compensation, normal flow, robust ground fit; passes refine the warp.
+        let mut model = PlanarFlow::default();
+        let mut delta = PlanarFlow::default();
+        let mut far = PlanarFlow::default();
+        let mut far_total = PlanarFlow::default();
+        let mut split = 0usize;
+        for pass in 0..p.registration_passes {
+            let border = {
+                let (cur_pyr, prev_pyr) = self.estimator.pyramids();
+                if pass == 0 {
+                    warp_similarity_into(
+                        &prev_pyr[level].view(),
+                        &s,
+                        &mut self.warped.view_mut(),
+                        0,
+                    );
+                } else {
+                    warp_planar_into(
+                        &prev_pyr[level].view(),
+                        &cur_pyr[level].view(),
+                        &s,
+                        (&far_total, &model, split),
+                        (cxc, cyc, half),
+                        &mut self.warped,
+                    );
+                }
+                displacement_border(&s, &model, lw, lh, (cxc, cyc, half))
+            };
+            let min_g2 = p.min_gradient * p.min_gradient;
+            normal_flow_into(
+                &self.estimator.pyramids().0[level].view(),
+                &self.warped.view(),
+                border,
+                min_g2,
+                &mut self.speed,
+                &mut self.nx,
+                &mut self.ny,
+                &mut self.grad,
             );
-            let gxr = self.gx.row_mut(y);
-            let gyr = self.gy.row_mut(y);
-            let by = y * nb / lh;
-            for x in 0..lw {
-                if x < x_lo.max(1) || x > x_hi.min(lw - 1) || x + 1 >= lw {
-                    sp[x] = f32::NAN;
-                    continue;
-                }
-                let ix = 0.25
-                    * ((c1[x + 1] as f32 + w1[x + 1] as f32)
-                        - (c1[x - 1] as f32 + w1[x - 1] as f32));
-                let iy = 0.25 * ((c2[x] as f32 + w2[x] as f32) - (c0[x] as f32 + w0[x] as f32));
-                let it = c1[x] as f32 - w1[x] as f32;
-                let g2 = ix * ix + iy * iy;
-                if g2 < min_g2 {
-                    sp[x] = f32::NAN;
-                    continue;
-                }
-                let inv = 1.0 / g2.sqrt();
-                let (ux, uy) = (ix * inv, iy * inv);
-                let s = -it * inv; // normal speed along (ux, uy)
-                sp[x] = s;
-                gxr[x] = ux;
-                gyr[x] = uy;
-                // Direction of the normal flow vector: (ux, uy) * sign(s).
-                let (dx, dy) = if s >= 0.0 { (ux, uy) } else { (-ux, -uy) };
-                let bin = direction_bin(dx, dy);
-                let bx = x * nb / lw;
-                self.hist[by * nb + bx][bin] += s.abs().min(0.5);
-            }
-        }
-        // 3. Hough vote for the FOE over a grid of candidates, refined around the best.
-        let score = |fx: f64, fy: f64| -> f32 {
-            let mut total = 0.0f32;
-            for by in 0..nb {
-                for bx in 0..nb {
-                    let cx = (bx as f64 + 0.5) * lw as f64 / nb as f64 - fx;
-                    let cy = (by as f64 + 0.5) * lh as f64 / nb as f64 - fy;
-                    let hst = &self.hist[by * nb + bx];
-                    for (d, &v) in hst.iter().enumerate() {
-                        let (ux, uy) = BIN_DIRS[d];
-                        let dot = ux * cx as f32 + uy * cy as f32;
-                        total += if dot > 0.0 { v } else { -v };
+            self.samples.clear();
+            let st = p.fit_stride;
+            let inv_half = 1.0 / half as f32;
+            for y in (0..lh).step_by(st) {
+                let (sp, nxr, nyr) = (self.speed.row(y), self.nx.row(y), self.ny.row(y));
+                let yn = (y as f32 - cyc as f32) * inv_half;
+                for x in (0..lw).step_by(st) {
+                    if sp[x].is_nan() {
+                        continue;
                     }
+                    self.samples.push(Sample {
+                        row: y as u32,
+                        xn: (x as f32 - cxc as f32) * inv_half,
+                        yn,
+                        nx: nxr[x],
+                        ny: nyr[x],
+                        s: sp[x],
+                    });
                 }
             }
-            total
-        };
-        let g = p.foe_candidates;
-        let (mut best, mut best_s) = ((lw as f64 / 2.0, lh as f64 / 2.0), f32::MIN);
-        for j in 0..g {
-            for i in 0..g {
-                let c = (
-                    (i as f64 + 0.5) * lw as f64 / g as f64,
-                    (j as f64 + 0.5) * lh as f64 / g as f64,
-                );
-                let sc = score(c.0, c.1);
-                if sc > best_s {
-                    best_s = sc;
-                    best = c;
+            let (mut g, sigma) = fit_planar(
+                &self.samples,
+                &GROUND_TERMS,
+                p.fit_iterations,
+                &mut self.scratch,
+            );
+            if p.far_field && sigma.is_finite() {
+                // Two layers split by a row: the far field above, the ground below.
+                let mut f = PlanarFlow::default();
+                for _ in 0..2 {
+                    split = best_split(
+                        &self.samples,
+                        &f.to_f32(),
+                        &g.to_f32(),
+                        3.0 * sigma,
+                        lh,
+                        &mut self.row_cost,
+                    );
+                    let idx = self.samples.partition_point(|s| (s.row as usize) < split);
+                    f = fit_planar(
+                        &self.samples[..idx],
+                        &FAR_TERMS,
+                        p.fit_iterations,
+                        &mut self.scratch,
+                    )
+                    .0;
+                    g = fit_planar(
+                        &self.samples[idx..],
+                        &GROUND_TERMS,
+                        p.fit_iterations,
+                        &mut self.scratch,
+                    )
+                    .0;
                 }
+                far = f;
+            }
+            delta = g;
+            if pass + 1 < p.registration_passes {
+                model.add(&delta);
+                far_total.add(&far);
             }
         }
-        let (mut step_x, mut step_y) = (lw as f64 / g as f64 / 2.0, lh as f64 / g as f64 / 2.0);
-        for _ in 0..p.foe_refine_steps {
-            let centre = best;
-            for j in -1..=1 {
-                for i in -1..=1 {
-                    let c = (centre.0 + i as f64 * step_x, centre.1 + j as f64 * step_y);
-                    let sc = score(c.0, c.1);
-                    if sc > best_s {
-                        best_s = sc;
-                        best = c;
-                    }
-                }
-            }
-            step_x /= 2.0;
-            step_y /= 2.0;
-        }
-        let (fx, fy) = (best.0 as f32, best.1 as f32);
+        let mut total = model;
+        total.add(&delta);
         let scale = (1usize << level) as f64;
-        out.foe = Some((
-            best.0 * scale + 0.5 * (scale - 1.0),
-            best.1 * scale + 0.5 * (scale - 1.0),
-        ));
-        // 4. Expansion-rate bound per row band, from well-aligned pixels.
-        let mut sums = [(0.0f32, 0.0f32, 0.0f32); ROW_BANDS];
+        out.foe = total.zero(3.0).map(|(xn, yn)| {
+            (
+                (xn * half + cxc) * scale + 0.5 * (scale - 1.0),
+                (yn * half + cyc) * scale + 0.5 * (scale - 1.0),
+            )
+        });
+        // 4. Residual normal flow (weighted by the gradient's reliability), pooled over
+        // a neighbourhood, into the leaky evidence.
+        let (tau, cap, pers) = (p.violation_px, p.residual_cap_px, p.persistence);
+        let d32 = delta.to_f32();
+        let f32m = far.to_f32();
+        let far_rows = if p.far_field { split + lh / 16 } else { 0 };
+        let inv_half = 1.0 / half as f32;
+        let inv_gref2 = 1.0 / (p.gradient_ref * p.gradient_ref);
         for y in 0..lh {
-            let band = y * ROW_BANDS / lh;
-            let (sp, ux, uy) = (self.speed.row(y), self.gx.row(y), self.gy.row(y));
-            let ry = y as f32 - fy;
+            let sp = self.speed.row(y);
+            let use_far = y < far_rows;
+            let (nxr, nyr, gr) = (self.nx.row(y), self.ny.row(y), self.grad.row(y));
+            let res = self.residual.row_mut(y);
+            let vr = self.viol.row_mut(y);
+            let yn = (y as f32 - cyc as f32) * inv_half;
             for x in 0..lw {
-                let s = sp[x];
-                if s.is_nan() {
-                    continue;
-                }
-                let rx = x as f32 - fx;
-                let gr = ux[x] * rx + uy[x] * ry;
-                let r2 = rx * rx + ry * ry;
-                if gr * gr < 0.25 * r2 || r2 < 16.0 {
-                    continue;
-                }
-                let k = s / gr;
-                if k >= 0.0 {
-                    let e = &mut sums[band];
-                    e.0 += 1.0;
-                    e.1 += k;
-                    e.2 += k * k;
-                }
-            }
-        }
-        let mut k_max = [0.0f32; ROW_BANDS];
-        for (b, e) in sums.iter().enumerate() {
-            if e.0 >= 8.0 {
-                let mean = e.1 / e.0;
-                let var = (e.2 / e.0 - mean * mean).max(0.0);
-                k_max[b] = mean + p.rate_margin * var.sqrt();
-            }
-        }
-        // Violations and the leaky evidence.
-        let tau = p.violation_px;
-        for y in 0..lh {
-            let band = y * ROW_BANDS / lh;
-            let km = k_max[band];
-            let (sp, ux, uy) = (self.speed.row(y), self.gx.row(y), self.gy.row(y));
-            let ev = self.evidence.row_mut(y);
-            let ry = y as f32 - fy;
-            for x in 0..lw {
-                let s = sp[x];
-                let v = if s.is_nan() {
+                let sv = sp[x];
+                vr[x] = if sv.is_nan() {
+                    res[x] = f32::NAN;
                     0.0
                 } else {
-                    let rx = x as f32 - fx;
-                    let gr = ux[x] * rx + uy[x] * ry;
-                    let along = if gr >= 0.0 { s } else { -s };
-                    let excess = (-along - tau).max(s.abs() - km * gr.abs() - tau);
-                    if excess > 0.0 { 1.0 } else { 0.0 }
+                    let smp = Sample {
+                        row: y as u32,
+                        xn: (x as f32 - cxc as f32) * inv_half,
+                        yn,
+                        nx: nxr[x],
+                        ny: nyr[x],
+                        s: sv,
+                    };
+                    let mut r = smp.residual(&d32).abs();
+                    if use_far {
+                        r = r.min(smp.residual(&f32m).abs());
+                    }
+                    res[x] = r;
+                    (r - tau).clamp(0.0, cap) * (gr[x] * gr[x] * inv_gref2).min(1.0)
                 };
-                ev[x] = ev[x] * p.persistence + v;
             }
         }
-        // 5. Flags (closed by a 3x3 dilation), components, objects.
-        let thr = p.evidence_threshold;
-        for y in 0..lh {
-            let f = self.flags.row_mut(y);
-            f.fill(0);
+        box_mean_in_place(&mut self.viol, &mut self.pool_tmp, p.pool_radius);
+        for (e, &v) in self
+            .evidence
+            .as_mut_slice()
+            .iter_mut()
+            .zip(self.viol.as_slice())
+        {
+            *e = *e * pers + v;
         }
-        for y in 0..lh {
-            let ev = self.evidence.row(y);
-            for x in 0..lw {
-                if ev[x] >= thr {
-                    let cr = p.close_radius;
-                    for yy in y.saturating_sub(cr)..(y + cr + 1).min(lh) {
-                        let fr = self.flags.row_mut(yy);
-                        for v in &mut fr[x.saturating_sub(cr)..(x + cr + 1).min(lw)] {
-                            *v = 1;
-                        }
-                    }
-                }
-            }
-        }
-        self.components(lw, lh);
-        // Merge components whose boxes come within `merge_gap` pixels: one vehicle's
-        // flagged edges are often several blobs.
-        let gap = p.merge_gap;
-        let mut merged = true;
-        while merged {
-            merged = false;
-            'outer: for i in 0..self.comps.len() {
-                for j in i + 1..self.comps.len() {
-                    let (a, b) = (self.comps[i].0, self.comps[j].0);
-                    let near = a.x0 <= b.x1 + gap
-                        && b.x0 <= a.x1 + gap
-                        && a.y0 <= b.y1 + gap
-                        && b.y0 <= a.y1 + gap;
-                    if near {
-                        let c = self.comps.swap_remove(j);
-                        let m = &mut self.comps[i];
-                        m.0 = PixelBox {
-                            x0: m.0.x0.min(c.0.x0),
-                            y0: m.0.y0.min(c.0.y0),
-                            x1: m.0.x1.max(c.0.x1),
-                            y1: m.0.y1.max(c.0.y1),
-                        };
-                        m.1 += c.1;
-                        m.2 += c.2;
-                        merged = true;
-                        break 'outer;
-                    }
-                }
-            }
-        }
-        // Object persistence: age from overlap with the previous frame's objects.
+        // 5. Hysteresis, joined components, objects.
+        self.flag_and_label(lw, lh);
+        self.group_components();
         let sc = 1usize << level;
         let mut objects = std::mem::take(&mut out.objects);
-        for &(bb, area, ev_sum) in &self.comps {
-            if area < p.min_area {
+        self.reported.clear();
+        self.reported.resize(self.comps.len(), false);
+        for (gi, c) in self.comps.iter().enumerate() {
+            if self.groups[gi] != gi as u32 || !c.strong || c.area < p.min_area {
                 continue;
             }
             let full = PixelBox {
-                x0: bb.x0 * sc,
-                y0: bb.y0 * sc,
-                x1: ((bb.x1 + 1) * sc - 1).min(w - 1),
-                y1: ((bb.y1 + 1) * sc - 1).min(h - 1),
+                x0: c.bbox.x0 * sc,
+                y0: c.bbox.y0 * sc,
+                x1: ((c.bbox.x1 + 1) * sc - 1).min(w - 1),
+                y1: ((c.bbox.y1 + 1) * sc - 1).min(h - 1),
             };
             let age = self
                 .prev_objects
@@ -660,60 +960,108 @@ impl ImoDetector {
                 .unwrap_or(0)
                 + 1;
             if objects.len() < MAX_OBJECTS {
+                let score = c.evidence / c.area as f32;
+                let n = c.area as f64;
                 objects.push(ImoObject {
                     bbox: full,
-                    area: area * sc * sc,
-                    score: ev_sum / area as f32,
+                    centroid: (
+                        (c.sx / n) * scale + 0.5 * (scale - 1.0),
+                        (c.sy / n) * scale + 0.5 * (scale - 1.0),
+                    ),
+                    area: c.area * sc * sc,
+                    mean_residual_px: if c.residual_n > 0 {
+                        c.residual / c.residual_n as f32 * sc as f32
+                    } else {
+                        0.0
+                    },
+                    score,
+                    confidence: (score / (2.0 * p.evidence_high)).min(1.0)
+                        * (age as f32 / (2 * p.min_age.max(1)) as f32).min(1.0),
                     age,
                 });
+                if age >= p.min_age {
+                    self.reported[gi] = true;
+                }
             }
         }
         self.prev_objects.clear();
         self.prev_objects.extend_from_slice(&objects);
         objects.retain(|o| o.age >= p.min_age);
-        objects.sort_by(|a, b| {
-            b.score
-                .partial_cmp(&a.score)
-                .unwrap_or(std::cmp::Ordering::Equal)
-        });
-        // Mask: the flagged pixels of reported objects, at full resolution.
-        out.mask.fill(0);
+        objects.sort_by(|a, b| b.score.total_cmp(&a.score));
+        // Mask: the low-evidence pixels of reported objects, at full resolution.
+        for y in 0..lh {
+            let (lr, ev) = (self.labels.row(y), self.evidence.row(y));
+            let fr = self.flags.row_mut(y);
+            for x in 0..lw {
+                let l = lr[x];
+                fr[x] = if l != 0
+                    && ev[x] >= p.evidence_low
+                    && self.reported[self.groups[self.remap[l as usize] as usize] as usize]
+                {
+                    255
+                } else {
+                    0
+                };
+            }
+        }
         for y in 0..h {
-            let ly = (y >> level).min(lh - 1);
-            let fr = self.flags.row(ly);
-            let lr = self.labels.row(ly);
+            let fr = self.flags.row((y >> level).min(lh - 1));
             let mrow = out.mask.row_mut(y);
             for (x, m) in mrow.iter_mut().enumerate() {
-                let lx = (x >> level).min(lw - 1);
-                if fr[lx] != 0 && lr[lx] != 0 {
-                    let in_obj = objects.iter().any(|o| {
-                        x >= o.bbox.x0 && x <= o.bbox.x1 && y >= o.bbox.y0 && y <= o.bbox.y1
-                    });
-                    if in_obj {
-                        *m = 255;
-                    }
-                }
+                *m = fr[(x >> level).min(lw - 1)];
             }
         }
         out.objects = objects;
         Ok(())
     }
 
-    fn evidence_full_size(&self) -> (usize, usize) {
-        self.estimator.frame_size().unwrap_or((0, 0))
-    }
-
-    /// 8-connected components of `flags` into `labels` and `comps` (box, area, evidence).
-    fn components(&mut self, w: usize, h: usize) {
+    /// Pixels at or above the low threshold, dilated by `close_radius` into `flags`,
+    /// then 8-connected components into `labels` (root indices via `remap` into
+    /// `comps`, statistics over the undilated pixels only).
+    fn flag_and_label(&mut self, w: usize, h: usize) {
+        let (lo, hi, cr) = (
+            self.params.evidence_low,
+            self.params.evidence_high,
+            self.params.close_radius,
+        );
+        // Horizontal then vertical dilation (separable max), via `labels` as scratch.
+        let on = |e: f32| e >= lo && e > 0.0;
+        for y in 0..h {
+            let ev = self.evidence.row(y);
+            let tmp = self.labels.row_mut(y);
+            let mut last = isize::MIN / 2;
+            for x in 0..w {
+                if on(ev[x]) {
+                    last = x as isize;
+                }
+                tmp[x] = u32::from(x as isize - last <= cr as isize);
+            }
+            let mut next = isize::MAX / 2;
+            for x in (0..w).rev() {
+                if on(ev[x]) {
+                    next = x as isize;
+                }
+                if next - (x as isize) <= cr as isize {
+                    tmp[x] = 1;
+                }
+            }
+        }
+        for y in 0..h {
+            let (a, b) = (y.saturating_sub(cr), (y + cr + 1).min(h));
+            for x in 0..w {
+                let mut on = 0u8;
+                for yy in a..b {
+                    if self.labels.get(x, yy) != 0 {
+                        on = 1;
+                        break;
+                    }
+                }
+                self.flags.set(x, y, on);
+            }
+        }
+        // Union-find labelling over the dilated flags.
         self.parent.clear();
         self.parent.push(0);
-        fn find(parent: &mut [u32], mut a: u32) -> u32 {
-            while parent[a as usize] != a {
-                parent[a as usize] = parent[parent[a as usize] as usize];
-                a = parent[a as usize];
-            }
-            a
-        }
         for y in 0..h {
             for x in 0..w {
                 if self.flags.get(x, y) == 0 {
@@ -751,85 +1099,243 @@ impl ImoDetector {
                 self.labels.set(x, y, l);
             }
         }
-        self.comps.clear();
         for i in 0..self.parent.len() {
             let r = find(&mut self.parent, i as u32);
             self.parent[i] = r;
         }
-        // Roots to compact component indices (stored in `remap`).
+        // Labels to compact component indices: `remap[label]`.
         self.remap.clear();
         self.remap.resize(self.parent.len(), u32::MAX);
+        self.comps.clear();
+        for i in 1..self.parent.len() {
+            let root = self.parent[i] as usize;
+            if self.remap[root] == u32::MAX {
+                self.remap[root] = self.comps.len() as u32;
+                self.comps.push(Comp {
+                    bbox: PixelBox {
+                        x0: usize::MAX,
+                        y0: usize::MAX,
+                        x1: 0,
+                        y1: 0,
+                    },
+                    ..Comp::default()
+                });
+            }
+            self.remap[i] = self.remap[root];
+        }
         for y in 0..h {
+            let (lr, ev, res) = (
+                self.labels.row(y),
+                self.evidence.row(y),
+                self.residual.row(y),
+            );
             for x in 0..w {
-                let l = self.labels.get(x, y);
-                if l == 0 {
+                let l = lr[x];
+                if l == 0 || !on(ev[x]) {
                     continue;
                 }
-                let root = self.parent[l as usize] as usize;
-                let ev = self.evidence.get(x, y);
-                if self.remap[root] == u32::MAX {
-                    self.remap[root] = self.comps.len() as u32;
-                    self.comps.push((
-                        PixelBox {
-                            x0: x,
-                            y0: y,
-                            x1: x,
-                            y1: y,
-                        },
-                        0,
-                        0.0,
-                    ));
+                let c = &mut self.comps[self.remap[l as usize] as usize];
+                c.bbox.x0 = c.bbox.x0.min(x);
+                c.bbox.y0 = c.bbox.y0.min(y);
+                c.bbox.x1 = c.bbox.x1.max(x);
+                c.bbox.y1 = c.bbox.y1.max(y);
+                c.area += 1;
+                c.evidence += ev[x];
+                c.sx += x as f64;
+                c.sy += y as f64;
+                if !res[x].is_nan() {
+                    c.residual += res[x];
+                    c.residual_n += 1;
                 }
-                let c = &mut self.comps[self.remap[root] as usize];
-                c.0.x0 = c.0.x0.min(x);
-                c.0.x1 = c.0.x1.max(x);
-                c.0.y1 = y;
-                c.1 += 1;
-                c.2 += ev;
+                c.strong |= ev[x] >= hi;
+            }
+        }
+    }
+
+    /// Merges components whose boxes come within `merge_gap` (one vehicle's flagged
+    /// parts are often several blobs): `groups[i]` is the index of the component that
+    /// holds the merged statistics of `i`'s group (itself for a group's head).
+    fn group_components(&mut self) {
+        let n = self.comps.len();
+        self.groups.clear();
+        self.groups.extend(0..n as u32);
+        let gap = self.params.merge_gap;
+        for i in 0..n {
+            if self.comps[i].area == 0 {
+                continue;
+            }
+            for j in i + 1..n {
+                if self.comps[j].area == 0 || !self.comps[i].bbox.near(&self.comps[j].bbox, gap) {
+                    continue;
+                }
+                let (a, b) = (
+                    find(&mut self.groups, i as u32),
+                    find(&mut self.groups, j as u32),
+                );
+                if a != b {
+                    self.groups[a.max(b) as usize] = a.min(b);
+                }
+            }
+        }
+        for i in 0..n {
+            let g = find(&mut self.groups, i as u32);
+            self.groups[i] = g;
+            if g as usize != i {
+                let c = self.comps[i];
+                self.comps[g as usize].absorb(&c);
+                self.comps[i].area = 0;
             }
         }
     }
 }
 
-const BIN_DIRS: [(f32, f32); 8] = [
-    (1.0, 0.0),
-    (
-        std::f32::consts::FRAC_1_SQRT_2,
-        std::f32::consts::FRAC_1_SQRT_2,
-    ),
-    (0.0, 1.0),
-    (
-        -std::f32::consts::FRAC_1_SQRT_2,
-        std::f32::consts::FRAC_1_SQRT_2,
-    ),
-    (-1.0, 0.0),
-    (
-        -std::f32::consts::FRAC_1_SQRT_2,
-        -std::f32::consts::FRAC_1_SQRT_2,
-    ),
-    (0.0, -1.0),
-    (
-        std::f32::consts::FRAC_1_SQRT_2,
-        -std::f32::consts::FRAC_1_SQRT_2,
-    ),
-];
+/// Mean over the `(2r+1)^2` window (zero outside the image) in place; `tmp` is scratch
+/// of the same size.
+fn box_mean_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, r: usize) {
+    if r == 0 {
+        return;
+    }
+    let (w, h) = img.size();
+    let norm = 1.0 / ((2 * r + 1) * (2 * r + 1)) as f32;
+    for y in 0..h {
+        let (src, dst) = (img.row(y), tmp.row_mut(y));
+        let mut acc: f32 = src[..r.min(w)].iter().sum();
+        for x in 0..w {
+            if x + r < w {
+                acc += src[x + r];
+            }
+            if x > r {
+                acc -= src[x - r - 1];
+            }
+            dst[x] = acc;
+        }
+    }
+    for x in 0..w {
+        let mut acc = 0.0f32;
+        for y in 0..r.min(h) {
+            acc += tmp.get(x, y);
+        }
+        for y in 0..h {
+            if y + r < h {
+                acc += tmp.get(x, y + r);
+            }
+            if y > r {
+                acc -= tmp.get(x, y - r - 1);
+            }
+            img.set(x, y, acc * norm);
+        }
+    }
+}
 
-/// The nearest of 8 directions (0 = +x, counting towards +y) of a vector.
-#[inline]
-fn direction_bin(dx: f32, dy: f32) -> usize {
-    // Octant from signs and the larger component, no trigonometry.
-    let (ax, ay) = (dx.abs(), dy.abs());
-    let t = 0.414_213_56; // tan(22.5 deg)
-    let diag = ay > t * ax && ax > t * ay;
-    match (dx >= 0.0, dy >= 0.0, diag, ax >= ay) {
-        (true, _, false, true) => 0,
-        (true, true, true, _) => 1,
-        (_, true, false, false) => 2,
-        (false, true, true, _) => 3,
-        (false, _, false, true) => 4,
-        (false, false, true, _) => 5,
-        (_, false, false, false) => 6,
-        (true, false, true, _) => 7,
+/// A margin (pixels) outside which the compensated previous frame may be undefined.
+fn displacement_border(
+    s: &Similarity,
+    model: &PlanarFlow,
+    w: usize,
+    h: usize,
+    (cx, cy, half): (f64, f64, f64),
+) -> usize {
+    let pts = [
+        (0.0, 0.0),
+        (w as f64 - 1.0, 0.0),
+        (0.0, h as f64 - 1.0),
+        (w as f64 - 1.0, h as f64 - 1.0),
+    ];
+    pts.iter()
+        .map(|&(x, y)| {
+            let (u, v) = model.flow((x - cx) / half, (y - cy) / half);
+            let (px, py) = s.apply(x - u, y - v);
+            (px - x).abs().max((py - y).abs())
+        })
+        .fold(0.0f64, f64::max)
+        .min((w.max(h) / 4) as f64)
+        .ceil() as usize
+        + 2
+}
+
+/// `dst(p) = src(s(p - model(p)))`, bilinear, with the far model above row `split`
+/// and the ground model from it on; outside the source: `cur(p)`.
+fn warp_planar_into(
+    src: &ImageView<'_, u8>,
+    cur: &ImageView<'_, u8>,
+    s: &Similarity,
+    (far, ground, split): (&PlanarFlow, &PlanarFlow, usize),
+    (cx, cy, half): (f64, f64, f64),
+    dst: &mut Image<u8>,
+) {
+    let (w, h) = src.size();
+    let (wf, hf) = ((w - 1) as f32, (h - 1) as f32);
+    let inv_half = 1.0 / half;
+    for y in 0..h {
+        let yn = (y as f64 - cy) * inv_half;
+        let crow = cur.row(y);
+        let out = dst.row_mut(y);
+        let model = if y < split { far } else { ground };
+        for x in 0..w {
+            let (u, v) = model.flow((x as f64 - cx) * inv_half, yn);
+            let (qx, qy) = s.apply(x as f64 - u, y as f64 - v);
+            let (qx, qy) = (qx as f32, qy as f32);
+            if !(qx >= 0.0 && qy >= 0.0 && qx <= wf && qy <= hf) {
+                out[x] = crow[x];
+                continue;
+            }
+            let (x0, y0) = (qx as usize, qy as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (qx - x0 as f32, qy - y0 as f32);
+            let (r0, r1) = (src.row(y0), src.row(y1));
+            let top = r0[x0] as f32 + fx * (r0[x1] as f32 - r0[x0] as f32);
+            let bot = r1[x0] as f32 + fx * (r1[x1] as f32 - r1[x0] as f32);
+            out[x] = (top + fy * (bot - top) + 0.5) as u8;
+        }
+    }
+}
+
+/// Normal flow of `cur` against `warped` (averaged central-difference gradients, the
+/// temporal difference): `speed` along the unit gradient `(nx, ny)`, NaN where the
+/// gradient is weaker than `sqrt(min_g2)` or within `border` of the edge.
+#[allow(clippy::too_many_arguments)]
+fn normal_flow_into(
+    cur: &ImageView<'_, u8>,
+    warped: &ImageView<'_, u8>,
+    border: usize,
+    min_g2: f32,
+    speed: &mut Image<f32>,
+    nx: &mut Image<f32>,
+    ny: &mut Image<f32>,
+    grad: &mut Image<f32>,
+) {
+    let (w, h) = cur.size();
+    let b = border.max(1);
+    for y in 0..h {
+        let sp = speed.row_mut(y);
+        if y < b || y + b >= h {
+            sp.fill(f32::NAN);
+            continue;
+        }
+        let (c0, c1, c2) = (cur.row(y - 1), cur.row(y), cur.row(y + 1));
+        let (w0, w1, w2) = (warped.row(y - 1), warped.row(y), warped.row(y + 1));
+        let (nxr, nyr, gr) = (nx.row_mut(y), ny.row_mut(y), grad.row_mut(y));
+        for x in 0..w {
+            if x < b || x + b >= w {
+                sp[x] = f32::NAN;
+                continue;
+            }
+            let ix = 0.25
+                * ((c1[x + 1] as f32 + w1[x + 1] as f32) - (c1[x - 1] as f32 + w1[x - 1] as f32));
+            let iy = 0.25 * ((c2[x] as f32 + w2[x] as f32) - (c0[x] as f32 + w0[x] as f32));
+            let it = c1[x] as f32 - w1[x] as f32;
+            let g2 = ix * ix + iy * iy;
+            if g2 < min_g2 {
+                sp[x] = f32::NAN;
+                continue;
+            }
+            let g = g2.sqrt();
+            let inv = 1.0 / g;
+            gr[x] = g;
+            sp[x] = -it * inv;
+            nxr[x] = ix * inv;
+            nyr[x] = iy * inv;
+        }
     }
 }
 

@@ -113,3 +113,111 @@ fn bad_input_is_a_clear_error() {
     assert!(p.set("blocks", "0").is_err());
     assert!(p.set("nope", "1").is_err());
 }
+
+/// Object-level counts of the detector on one generated outdoor sequence: detections
+/// against truth boxes of vehicles of at least `MIN_TRUTH_AREA` pixels, matched at
+/// IoU >= 0.5, on frames `WARM_UP..frames`; a detection matching a smaller truth
+/// vehicle counts neither way.
+fn outdoor_score(seed: u64, frames: usize, params: &ImoParams) -> DetectionScore {
+    use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
+    const MIN_TRUTH_AREA: usize = 60;
+    const WARM_UP: usize = 4;
+    let scene = OutdoorScene::new(OutdoorParams {
+        seed,
+        vehicles: 1 + (seed % 3) as usize,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut det = ImoDetector::new(params.clone()).unwrap();
+    let mut out = ImoDetections::new();
+    let mut score = DetectionScore::default();
+    for k in 0..frames {
+        let (f, labels) = scene.render(k);
+        det.process(&f.view(), &mut out).unwrap();
+        if k < WARM_UP {
+            continue;
+        }
+        let truth = scene.truth_objects(&labels.view());
+        let to_box = |o: &rcs_vision::outdoor::TruthObject| PixelBox {
+            x0: o.x0,
+            y0: o.y0,
+            x1: o.x1,
+            y1: o.y1,
+        };
+        let big: Vec<PixelBox> = truth
+            .iter()
+            .filter(|o| o.area >= MIN_TRUTH_AREA)
+            .map(to_box)
+            .collect();
+        let small: Vec<PixelBox> = truth
+            .iter()
+            .filter(|o| o.area < MIN_TRUTH_AREA)
+            .map(to_box)
+            .collect();
+        let boxes: Vec<PixelBox> = out
+            .objects
+            .iter()
+            .map(|o| o.bbox)
+            .filter(|b| !small.iter().any(|s| s.iou(b) >= 0.5))
+            .collect();
+        score.add(&boxes, &big, 0.5);
+    }
+    score
+}
+
+/// Parameters from `RCS_IMO_SET="key=value,key=value"` over the defaults.
+fn params_from_env() -> ImoParams {
+    let mut p = ImoParams::default();
+    if let Ok(s) = std::env::var("RCS_IMO_SET") {
+        for kv in s.split(',').filter(|kv| !kv.is_empty()) {
+            let (k, v) = kv.split_once('=').expect("key=value");
+            p.set(k, v).unwrap();
+        }
+    }
+    p
+}
+
+/// The F1 table over 20 seeds: odd seeds were used for tuning, even seeds were not.
+/// `cargo test -p rcs-vision --test imo -- --ignored --nocapture outdoor_f1_table`
+/// (`RCS_IMO_SET` overrides parameters, `RCS_IMO_FRAMES` the frames per seed).
+#[test]
+#[ignore = "about 20 s: the full table"]
+fn outdoor_f1_table() {
+    let params = params_from_env();
+    let frames: usize = std::env::var("RCS_IMO_FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30);
+    let mut halves = [DetectionScore::default(); 2];
+    println!("seed  half    tp  fp  fn  precision recall f1");
+    let only_odd = std::env::var("RCS_IMO_SEEDS").is_ok_and(|v| v == "odd");
+    for seed in (1..=20u64).filter(|s| !only_odd || s % 2 == 1) {
+        let s = outdoor_score(seed, frames, &params);
+        let half = (seed % 2 == 0) as usize;
+        let hs = &mut halves[half];
+        hs.true_positives += s.true_positives;
+        hs.false_positives += s.false_positives;
+        hs.false_negatives += s.false_negatives;
+        println!(
+            "{seed:4}  {}  {:4} {:3} {:3}  {:.3}     {:.3}  {:.3}",
+            ["tuned", "held "][half],
+            s.true_positives,
+            s.false_positives,
+            s.false_negatives,
+            s.precision(),
+            s.recall(),
+            s.f1()
+        );
+    }
+    for (name, s) in ["tuned (odd seeds)", "held out (even seeds)"]
+        .iter()
+        .zip(&halves)
+    {
+        println!(
+            "{name}: precision {:.3} recall {:.3} f1 {:.3} ({s:?})",
+            s.precision(),
+            s.recall(),
+            s.f1()
+        );
+    }
+}
