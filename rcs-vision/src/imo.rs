@@ -766,6 +766,18 @@ impl ImoDetector {
             self.flags.resize(lw, lh);
             self.labels.resize(lw, lh);
             self.warped.resize(lw, lh);
+            // Room for the worst case, so that later frames do not allocate.
+            let st = self.params.fit_stride;
+            let n_samples = lw.div_ceil(st) * lh.div_ceil(st);
+            self.samples.reserve(n_samples);
+            self.scratch.reserve(n_samples);
+            self.row_cost.reserve(lh);
+            let n_labels = lw * lh / 2 + 2;
+            self.parent.reserve(n_labels);
+            self.remap.reserve(n_labels);
+            self.comps.reserve(n_labels);
+            self.groups.reserve(n_labels);
+            self.reported.reserve(n_labels);
             out.mask.fill(0);
             self.prev_objects.clear();
             return Ok(());

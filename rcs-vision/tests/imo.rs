@@ -5,6 +5,54 @@ use rcs_vision::imo::{
     DetectionScore, ImoDetections, ImoDetector, ImoParams, PixelBox, match_boxes,
 };
 use rcs_vision::synthetic::{Affine2, Texture};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// Counts allocations of the thread that set `COUNTING` while it is set (the
+/// node-cycle test; other tests run on other threads meanwhile).
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+fn counting() -> bool {
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
+
+fn set_counting(on: bool) {
+    COUNTING.with(|c| c.set(on));
+}
+
+#[allow(unsafe_code)]
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 const W: usize = 192;
 const H: usize = 160;
@@ -218,6 +266,156 @@ fn outdoor_f1_table() {
             s.precision(),
             s.recall(),
             s.f1()
+        );
+    }
+}
+
+mod node {
+    use super::*;
+    use rcs_core::*;
+    use rcs_vision::nodes::imo::{ImoNode, ImoNodeParams};
+
+    /// Writes frame `cycle % 12` of the approach-with-a-moving-square sequence.
+    struct Source {
+        frames: Vec<Image<u8>>,
+        out: Option<Writer<Image<u8>>>,
+    }
+
+    impl SensoryProcessing for Source {
+        fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+            self.out = Some(ports.writer("out")?);
+            Ok(())
+        }
+        fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            let f = self.frames[ctx.cycle() as usize % self.frames.len()].clone();
+            if let Some(w) = &mut self.out {
+                w.write(ctx.now(), f);
+            }
+            Ok(())
+        }
+    }
+
+    fn source() -> NodeDecl {
+        let frames = (0..12).map(|k| frame(k, true).0).collect();
+        NodeDecl::sp(Source { frames, out: None }).writes::<Image<u8>>("out")
+    }
+
+    fn levels() -> HierarchyConfig {
+        HierarchyConfig::new("imo").level(Level::Prim, PeriodSpec::Millis(50.0))
+    }
+
+    #[test]
+    fn imo_node_writes_detections_of_the_moving_square() {
+        let mut registry = Registry::with_builtins();
+        rcs_vision::nodes::imo::register(&mut registry).unwrap();
+        let h = levels()
+            .node(NodeConfig::decl("camera", source(), Level::Prim).wire("out", "frame"))
+            .node(
+                NodeConfig::kind("imo", "imo_detector", Level::Prim)
+                    .params(Params::ron("(imo: (compensate_rotation: false))"))
+                    .wire("image", "frame")
+                    .wire("detections", "movers"),
+            )
+            .build(&registry)
+            .unwrap();
+        let mut sim = SimExecutor::new(h);
+        sim.run_for(Duration::from_millis(50 * 10));
+        let d = sim
+            .blackboard()
+            .latest::<Arc<ImoDetections>>("movers")
+            .unwrap()
+            .unwrap();
+        assert_eq!(d.value.frame_index, 9);
+        assert_eq!(d.value.mask.size(), (W, H));
+        let truth = frame(9, true).1;
+        let best = d
+            .value
+            .objects
+            .iter()
+            .map(|o| o.bbox.iou(&truth))
+            .fold(0.0, f64::max);
+        assert!(best >= 0.3, "{:?}", d.value.objects);
+        let o = &d.value.objects[0];
+        assert!(o.confidence > 0.0 && o.confidence <= 1.0 && o.mean_residual_px > 0.0);
+        let (cx, cy) = o.centroid;
+        assert!(cx >= o.bbox.x0 as f64 && cx <= o.bbox.x1 as f64 && cy >= o.bbox.y0 as f64);
+    }
+
+    #[test]
+    fn imo_node_bad_params_name_the_field() {
+        let mut registry = Registry::with_builtins();
+        rcs_vision::nodes::imo::register(&mut registry).unwrap();
+        let err = levels()
+            .node(
+                NodeConfig::kind("imo", "imo_detector", Level::Prim)
+                    .params(Params::ron("(imo: (persistence: 2.0))"))
+                    .wire("image", "frame"),
+            )
+            .external("frame")
+            .build(&registry)
+            .err()
+            .expect("an out-of-range value is an error");
+        assert!(err.to_string().contains("persistence"), "{err}");
+    }
+
+    /// Runs `inner`, counting its allocations after 20 cycles.
+    struct Counted<N>(N);
+
+    impl<N: SensoryProcessing> SensoryProcessing for Counted<N> {
+        fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+            self.0.configure(ports)
+        }
+        fn start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            self.0.start(ctx)
+        }
+        fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            set_counting(ctx.cycle() >= 20);
+            let r = self.0.cycle(ctx);
+            set_counting(false);
+            r
+        }
+    }
+
+    #[test]
+    fn warmed_up_imo_node_cycles_do_not_allocate() {
+        // The counter sees an allocation while counting.
+        set_counting(true);
+        let probe = std::hint::black_box(vec![1u8; 16]);
+        set_counting(false);
+        assert!(ALLOCS.swap(0, Ordering::Relaxed) >= 1);
+        drop(probe);
+        let node = ImoNode::new(ImoNodeParams {
+            width: W,
+            height: H,
+            ..Default::default()
+        })
+        .unwrap();
+        let h = levels()
+            .node(NodeConfig::decl("camera", source(), Level::Prim).wire("out", "frame"))
+            .node(
+                NodeConfig::decl(
+                    "imo",
+                    NodeDecl::sp(Counted(node))
+                        .reads::<Image<u8>>("image")
+                        .writes::<Arc<ImoDetections>>("detections"),
+                    Level::Prim,
+                )
+                .wire("image", "frame"),
+            )
+            .build(&Registry::new())
+            .unwrap();
+        let mut sim = SimExecutor::new(h);
+        sim.run_for(Duration::from_millis(50 * 36));
+        let d = sim
+            .blackboard()
+            .latest::<Arc<ImoDetections>>("detections")
+            .unwrap()
+            .unwrap();
+        assert_eq!(d.value.frame_index, 35);
+        assert_eq!(
+            ALLOCS.load(Ordering::Relaxed),
+            0,
+            "allocations in warm cycles"
         );
     }
 }

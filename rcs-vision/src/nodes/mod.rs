@@ -49,6 +49,8 @@
 //! Independent motion detection has no node yet: `rcs_vision::imo` is not in this
 //! branch.
 
+pub mod imo;
+
 use std::sync::Arc;
 
 use rcs_core::{
