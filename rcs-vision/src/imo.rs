@@ -32,7 +32,9 @@
 
 use crate::error::{Result, VisionError};
 use crate::image::{Image, ImageView, check_size};
-use crate::stabilize::{MotionEstimator, Similarity, StabilizeParams, warp_similarity_into};
+use crate::stabilize::{
+    MotionEstimator, Similarity, StabilizeParams, sample_u8_clamped, warp_similarity_into,
+};
 
 /// A box of pixels, inclusive bounds.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -206,8 +208,8 @@ impl Default for ImoParams {
             gradient_ref: 16.0,
             pool_radius: 1,
             persistence: 0.6,
-            evidence_high: 0.6,
-            evidence_low: 0.2,
+            evidence_high: 0.3,
+            evidence_low: 0.1,
             min_area: 12,
             min_age: 2,
             close_radius: 1,
@@ -637,6 +639,9 @@ pub struct ImoDetector {
     row_cost: Vec<[f32; 2]>,
     grad: Image<f32>,
     viol: Image<f32>,
+    viol_y: Image<f32>,
+    ev_x: Image<f32>,
+    ev_y: Image<f32>,
     pool_tmp: Image<f32>,
     nx: Image<f32>,
     ny: Image<f32>,
@@ -680,6 +685,9 @@ impl ImoDetector {
             row_cost: Vec::new(),
             grad: Image::new(0, 0),
             viol: Image::new(0, 0),
+            viol_y: Image::new(0, 0),
+            ev_x: Image::new(0, 0),
+            ev_y: Image::new(0, 0),
             pool_tmp: Image::new(0, 0),
             nx: Image::new(0, 0),
             ny: Image::new(0, 0),
@@ -720,6 +728,8 @@ impl ImoDetector {
         self.frame_index = 0;
         self.prev_objects.clear();
         self.evidence.fill(0.0);
+        self.ev_x.fill(0.0);
+        self.ev_y.fill(0.0);
     }
 
     /// Processes one frame into `out`. The first frame gives no objects.
@@ -758,6 +768,9 @@ impl ImoDetector {
                 &mut self.evidence,
                 &mut self.grad,
                 &mut self.viol,
+                &mut self.viol_y,
+                &mut self.ev_x,
+                &mut self.ev_y,
                 &mut self.pool_tmp,
             ] {
                 img.resize(lw, lh);
@@ -912,39 +925,55 @@ impl ImoDetector {
             let use_far = y < far_rows;
             let (nxr, nyr, gr) = (self.nx.row(y), self.ny.row(y), self.grad.row(y));
             let res = self.residual.row_mut(y);
-            let vr = self.viol.row_mut(y);
+            let (vx, vy) = (self.viol.row_mut(y), self.viol_y.row_mut(y));
             let yn = (y as f32 - cyc as f32) * inv_half;
             for x in 0..lw {
                 let sv = sp[x];
-                vr[x] = if sv.is_nan() {
+                if sv.is_nan() {
                     res[x] = f32::NAN;
-                    0.0
-                } else {
-                    let smp = Sample {
-                        row: y as u32,
-                        xn: (x as f32 - cxc as f32) * inv_half,
-                        yn,
-                        nx: nxr[x],
-                        ny: nyr[x],
-                        s: sv,
-                    };
-                    let mut r = smp.residual(&d32).abs();
-                    if use_far {
-                        r = r.min(smp.residual(&f32m).abs());
-                    }
-                    res[x] = r;
-                    (r - tau).clamp(0.0, cap) * (gr[x] * gr[x] * inv_gref2).min(1.0)
+                    vx[x] = 0.0;
+                    vy[x] = 0.0;
+                    continue;
+                }
+                let smp = Sample {
+                    row: y as u32,
+                    xn: (x as f32 - cxc as f32) * inv_half,
+                    yn,
+                    nx: nxr[x],
+                    ny: nyr[x],
+                    s: sv,
                 };
+                let mut r = smp.residual(&d32);
+                if use_far {
+                    let rf = smp.residual(&f32m);
+                    if rf.abs() < r.abs() {
+                        r = rf;
+                    }
+                }
+                res[x] = r.abs();
+                // The residual normal-flow vector, shrunk by the slack, capped, weighted.
+                let m = (r.abs() - tau).clamp(0.0, cap)
+                    * (gr[x] * gr[x] * inv_gref2).min(1.0)
+                    * r.signum();
+                vx[x] = m * nxr[x];
+                vy[x] = m * nyr[x];
             }
         }
+        // Pooled residual vectors: coherent motion adds up, the antisymmetric residue of
+        // misregistered edges and noise cancel; then the leaky temporal sum.
         box_mean_in_place(&mut self.viol, &mut self.pool_tmp, p.pool_radius);
-        for (e, &v) in self
+        box_mean_in_place(&mut self.viol_y, &mut self.pool_tmp, p.pool_radius);
+        for (((e, ex), ey), (&vx, &vy)) in self
             .evidence
             .as_mut_slice()
             .iter_mut()
-            .zip(self.viol.as_slice())
+            .zip(self.ev_x.as_mut_slice())
+            .zip(self.ev_y.as_mut_slice())
+            .zip(self.viol.as_slice().iter().zip(self.viol_y.as_slice()))
         {
-            *e = *e * pers + v;
+            *ex = *ex * pers + vx;
+            *ey = *ey * pers + vy;
+            *e = ex.hypot(*ey);
         }
         // 5. Hysteresis, joined components, objects.
         self.flag_and_label(lw, lh);
@@ -1276,7 +1305,7 @@ fn warp_planar_into(
     dst: &mut Image<u8>,
 ) {
     let (w, h) = src.size();
-    let (wf, hf) = ((w - 1) as f32, (h - 1) as f32);
+    let (wf, hf) = ((w - 1) as f64, (h - 1) as f64);
     let inv_half = 1.0 / half;
     for y in 0..h {
         let yn = (y as f64 - cy) * inv_half;
@@ -1286,18 +1315,11 @@ fn warp_planar_into(
         for x in 0..w {
             let (u, v) = model.flow((x as f64 - cx) * inv_half, yn);
             let (qx, qy) = s.apply(x as f64 - u, y as f64 - v);
-            let (qx, qy) = (qx as f32, qy as f32);
             if !(qx >= 0.0 && qy >= 0.0 && qx <= wf && qy <= hf) {
                 out[x] = crow[x];
                 continue;
             }
-            let (x0, y0) = (qx as usize, qy as usize);
-            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-            let (fx, fy) = (qx - x0 as f32, qy - y0 as f32);
-            let (r0, r1) = (src.row(y0), src.row(y1));
-            let top = r0[x0] as f32 + fx * (r0[x1] as f32 - r0[x0] as f32);
-            let bot = r1[x0] as f32 + fx * (r1[x1] as f32 - r1[x0] as f32);
-            out[x] = (top + fy * (bot - top) + 0.5) as u8;
+            out[x] = (sample_u8_clamped(src, qx, qy) + 0.5) as u8;
         }
     }
 }

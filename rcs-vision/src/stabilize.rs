@@ -306,110 +306,87 @@ impl StabilizeParams {
     /// # Errors
     /// [`VisionError::InvalidParameter`] naming the first bad parameter.
     pub fn validate(&self) -> Result<()> {
-        let positive = "must be at least 1";
-        if self.strips == 0 || self.strips > 64 {
-            return Err(invalid("strips", self.strips, "must be 1..=64"));
+        /// `lo..=hi` for a count.
+        fn count(
+            name: &'static str,
+            v: usize,
+            lo: usize,
+            hi: usize,
+            why: &'static str,
+        ) -> Result<()> {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(invalid(name, v, why))
+            }
         }
-        if self.cells_per_strip == 0 || self.cells_per_strip > 64 {
-            return Err(invalid(
-                "cells_per_strip",
-                self.cells_per_strip,
-                "must be 1..=64",
-            ));
+        /// `ok` (already tested, finite included) for a real.
+        fn real(name: &'static str, v: f64, ok: bool, why: &'static str) -> Result<()> {
+            if ok && v.is_finite() {
+                Ok(())
+            } else {
+                Err(invalid(name, v, why))
+            }
         }
-        if self.features_per_strip == 0 || self.features_per_strip > self.cells_per_strip {
-            return Err(invalid(
-                "features_per_strip",
-                self.features_per_strip,
-                "must be 1..=cells_per_strip",
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.horizon_fraction) {
-            return Err(invalid(
-                "horizon_fraction",
-                self.horizon_fraction,
-                "must be in 0..=1",
-            ));
-        }
-        if !(self.horizon_weight.is_finite() && self.horizon_weight >= 0.0) {
-            return Err(invalid(
-                "horizon_weight",
-                self.horizon_weight,
-                "must be >= 0",
-            ));
-        }
-        if !(0.0..1.0).contains(&self.min_response_ratio) {
-            return Err(invalid(
-                "min_response_ratio",
-                self.min_response_ratio,
-                "must be in 0..1",
-            ));
-        }
-        if self.patch_radius == 0 || self.patch_radius > 15 {
-            return Err(invalid("patch_radius", self.patch_radius, "must be 1..=15"));
-        }
-        if !(self.max_shift_px.is_finite()
-            && self.max_shift_px >= 1.0
-            && self.max_shift_px <= 256.0)
-        {
-            return Err(invalid(
-                "max_shift_px",
-                self.max_shift_px,
-                "must be 1..=256",
-            ));
-        }
-        if self.levels == 0 || self.levels > 6 {
-            return Err(invalid("levels", self.levels, "must be 1..=6"));
-        }
-        if self.fine_search_px == 0 || self.fine_search_px > 8 {
-            return Err(invalid(
-                "fine_search_px",
-                self.fine_search_px,
-                "must be 1..=8",
-            ));
-        }
-        if self.ransac_iterations == 0 {
-            return Err(invalid(
-                "ransac_iterations",
-                self.ransac_iterations,
-                positive,
-            ));
-        }
-        if !(self.inlier_threshold_px.is_finite() && self.inlier_threshold_px > 0.0) {
-            return Err(invalid(
-                "inlier_threshold_px",
-                self.inlier_threshold_px,
-                "must be > 0",
-            ));
-        }
-        if self.min_inliers < 2 {
-            return Err(invalid(
-                "min_inliers",
-                self.min_inliers,
-                "must be at least 2",
-            ));
-        }
-        if !(self.time_constant_frames.is_finite() && self.time_constant_frames >= 1.0) {
-            return Err(invalid(
-                "time_constant_frames",
-                self.time_constant_frames,
-                "must be at least 1",
-            ));
-        }
-        if self.window_lag_frames > 256 {
-            return Err(invalid(
-                "window_lag_frames",
-                self.window_lag_frames,
-                "must be 0..=256",
-            ));
-        }
-        if !(self.max_correction_px.is_finite() && self.max_correction_px >= 0.0) {
-            return Err(invalid(
-                "max_correction_px",
-                self.max_correction_px,
-                "must be >= 0",
-            ));
-        }
+        let cells = self.cells_per_strip;
+        count("strips", self.strips, 1, 64, "must be 1..=64")?;
+        count("cells_per_strip", cells, 1, 64, "must be 1..=64")?;
+        let why = "must be 1..=cells_per_strip";
+        count("features_per_strip", self.features_per_strip, 1, cells, why)?;
+        let hf = self.horizon_fraction;
+        real(
+            "horizon_fraction",
+            hf,
+            (0.0..=1.0).contains(&hf),
+            "must be in 0..=1",
+        )?;
+        let hw = self.horizon_weight;
+        real("horizon_weight", hw, hw >= 0.0, "must be >= 0")?;
+        let mr = self.min_response_ratio;
+        real(
+            "min_response_ratio",
+            mr,
+            (0.0..1.0).contains(&mr),
+            "must be in 0..1",
+        )?;
+        count("patch_radius", self.patch_radius, 1, 15, "must be 1..=15")?;
+        let ms = self.max_shift_px;
+        real(
+            "max_shift_px",
+            ms,
+            (1.0..=256.0).contains(&ms),
+            "must be 1..=256",
+        )?;
+        count("levels", self.levels, 1, 6, "must be 1..=6")?;
+        count("fine_search_px", self.fine_search_px, 1, 8, "must be 1..=8")?;
+        let why = "must be at least 1";
+        count(
+            "ransac_iterations",
+            self.ransac_iterations,
+            1,
+            usize::MAX,
+            why,
+        )?;
+        let it = self.inlier_threshold_px;
+        real("inlier_threshold_px", it, it > 0.0, "must be > 0")?;
+        count(
+            "min_inliers",
+            self.min_inliers,
+            2,
+            usize::MAX,
+            "must be at least 2",
+        )?;
+        let tc = self.time_constant_frames;
+        real("time_constant_frames", tc, tc >= 1.0, "must be at least 1")?;
+        count(
+            "window_lag_frames",
+            self.window_lag_frames,
+            0,
+            256,
+            "must be 0..=256",
+        )?;
+        let mc = self.max_correction_px;
+        real("max_correction_px", mc, mc >= 0.0, "must be >= 0")?;
         Ok(())
     }
 
@@ -420,45 +397,31 @@ impl StabilizeParams {
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         let n = "must be a non-negative integer";
         let f = "must be a number";
-        match key {
-            "strips" => self.strips = parse("strips", value, n)?,
-            "cells_per_strip" => self.cells_per_strip = parse("cells_per_strip", value, n)?,
-            "features_per_strip" => {
-                self.features_per_strip = parse("features_per_strip", value, n)?
-            }
-            "horizon_fraction" => self.horizon_fraction = parse("horizon_fraction", value, f)?,
-            "horizon_weight" => self.horizon_weight = parse("horizon_weight", value, f)?,
-            "min_response_ratio" => {
-                self.min_response_ratio = parse("min_response_ratio", value, f)?
-            }
-            "patch_radius" => self.patch_radius = parse("patch_radius", value, n)?,
-            "max_shift_px" => self.max_shift_px = parse("max_shift_px", value, f)?,
-            "levels" => self.levels = parse("levels", value, n)?,
-            "fine_search_px" => self.fine_search_px = parse("fine_search_px", value, n)?,
-            "ransac_iterations" => self.ransac_iterations = parse("ransac_iterations", value, n)?,
-            "inlier_threshold_px" => {
-                self.inlier_threshold_px = parse("inlier_threshold_px", value, f)?
-            }
-            "min_inliers" => self.min_inliers = parse("min_inliers", value, n)?,
-            "irls_iterations" => self.irls_iterations = parse("irls_iterations", value, n)?,
-            "fit_scale" => self.fit_scale = parse("fit_scale", value, "must be true or false")?,
-            "smoothing" => {
-                self.smoothing = parse("smoothing", value, "must be lock, low_pass or window")?
-            }
-            "time_constant_frames" => {
-                self.time_constant_frames = parse("time_constant_frames", value, f)?
-            }
-            "window_lag_frames" => self.window_lag_frames = parse("window_lag_frames", value, n)?,
-            "max_correction_px" => self.max_correction_px = parse("max_correction_px", value, f)?,
-            "seed" => self.seed = parse("seed", value, n)?,
-            _ => {
-                return Err(VisionError::InvalidParameter {
-                    name: "key",
-                    value: key.to_string(),
-                    reason: "unknown stabilization parameter",
-                });
-            }
+        let b = "must be true or false";
+        let sm = "must be lock, low_pass or window";
+        macro_rules! fields {
+            ($($field:ident: $why:expr),* $(,)?) => {
+                match key {
+                    $(stringify!($field) => {
+                        self.$field = parse(stringify!($field), value, $why)?
+                    })*
+                    _ => {
+                        return Err(VisionError::InvalidParameter {
+                            name: "key",
+                            value: key.to_string(),
+                            reason: "unknown stabilization parameter",
+                        });
+                    }
+                }
+            };
         }
+        fields!(
+            strips: n, cells_per_strip: n, features_per_strip: n, horizon_fraction: f,
+            horizon_weight: f, min_response_ratio: f, patch_radius: n, max_shift_px: f,
+            levels: n, fine_search_px: n, ransac_iterations: n, inlier_threshold_px: f,
+            min_inliers: n, irls_iterations: n, fit_scale: b, smoothing: sm,
+            time_constant_frames: f, window_lag_frames: n, max_correction_px: f, seed: n,
+        );
         self.validate()
     }
 }
@@ -519,6 +482,21 @@ fn box_down2_into(src: &Image<u8>, dst: &mut Image<u8>) {
             out[x] = ((s + 2) >> 2) as u8;
         }
     }
+}
+
+/// Bilinear sample of an 8-bit image at `(sx, sy)`, clamped into the image (replicated
+/// borders); the image must not be empty.
+pub(crate) fn sample_u8_clamped(src: &ImageView<'_, u8>, sx: f64, sy: f64) -> f64 {
+    let (sw, sh) = src.size();
+    let sx = sx.clamp(0.0, (sw - 1) as f64);
+    let sy = sy.clamp(0.0, (sh - 1) as f64);
+    let (xi, yi) = (sx as usize, sy as usize);
+    let (x1, y1) = ((xi + 1).min(sw - 1), (yi + 1).min(sh - 1));
+    let (wx, wy) = (sx - xi as f64, sy - yi as f64);
+    let (r0, r1) = (src.row(yi), src.row(y1));
+    let top = r0[xi] as f64 + wx * (r0[x1] as f64 - r0[xi] as f64);
+    let bot = r1[xi] as f64 + wx * (r1[x1] as f64 - r1[xi] as f64);
+    top + wy * (bot - top)
 }
 
 /// Bilinear warp of an 8-bit image by a similarity: `dst(p) = src(src_from_dst(p))`,
@@ -593,15 +571,8 @@ pub fn warp_similarity_into(
             if fx < lo_x || fx >= hi_x || fy < lo_y || fy >= hi_y {
                 return fill;
             }
-            let sx = (fx as f64 / ONE).clamp(0.0, (sw - 1) as f64);
-            let sy = (fy as f64 / ONE).clamp(0.0, (sh - 1) as f64);
-            let (xi, yi) = (sx as usize, sy as usize);
-            let (x1, y1) = ((xi + 1).min(sw - 1), (yi + 1).min(sh - 1));
-            let (wx, wy) = (sx - xi as f64, sy - yi as f64);
-            let (r0, r1) = (src.row(yi), src.row(y1));
-            let top = r0[xi] as f64 + wx * (r0[x1] as f64 - r0[xi] as f64);
-            let bot = r1[xi] as f64 + wx * (r1[x1] as f64 - r1[xi] as f64);
-            (top + wy * (bot - top)).round().clamp(0.0, 255.0) as u8
+            let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
+            v.round().clamp(0.0, 255.0) as u8
         };
         if xa > xb {
             for (x, o) in out.iter_mut().enumerate() {
