@@ -183,6 +183,9 @@ pub struct ImoParams {
     pub evidence_high: f32,
     /// Evidence a pixel needs to belong to an object (hysteresis, low).
     pub evidence_low: f32,
+    /// An object's box holds its pixels with at least this fraction of its peak
+    /// evidence (0: every pixel above the low threshold).
+    pub box_fraction: f32,
     /// Smallest object, pixels at the working level.
     pub min_area: usize,
     /// Frames an object must be seen before it is reported.
@@ -210,10 +213,11 @@ impl Default for ImoParams {
             persistence: 0.6,
             evidence_high: 0.3,
             evidence_low: 0.1,
+            box_fraction: 0.4,
             min_area: 12,
             min_age: 2,
             close_radius: 1,
-            merge_gap: 2,
+            merge_gap: 4,
         }
     }
 }
@@ -307,6 +311,13 @@ impl ImoParams {
                 "must be 0..=8",
             );
         }
+        if !(0.0..=1.0).contains(&self.box_fraction) {
+            return bad(
+                "box_fraction",
+                self.box_fraction.to_string(),
+                "must be in 0..=1",
+            );
+        }
         if self.min_area == 0 {
             return bad("min_area", "0".into(), "must be at least 1");
         }
@@ -340,6 +351,7 @@ impl ImoParams {
             "persistence" => self.persistence = num("persistence", value)?,
             "evidence_high" => self.evidence_high = num("evidence_high", value)?,
             "evidence_low" => self.evidence_low = num("evidence_low", value)?,
+            "box_fraction" => self.box_fraction = num("box_fraction", value)?,
             "min_area" => self.min_area = num("min_area", value)?,
             "min_age" => self.min_age = num("min_age", value)?,
             "close_radius" => self.close_radius = num("close_radius", value)?,
@@ -604,6 +616,8 @@ struct Comp {
     residual: f32,
     residual_n: usize,
     strong: bool,
+    peak: f32,
+    tight: PixelBox,
 }
 
 impl Comp {
@@ -616,6 +630,7 @@ impl Comp {
         self.residual += o.residual;
         self.residual_n += o.residual_n;
         self.strong |= o.strong;
+        self.peak = self.peak.max(o.peak);
     }
 }
 
@@ -963,6 +978,11 @@ impl ImoDetector {
         // misregistered edges and noise cancel; then the leaky temporal sum.
         box_mean_in_place(&mut self.viol, &mut self.pool_tmp, p.pool_radius);
         box_mean_in_place(&mut self.viol_y, &mut self.pool_tmp, p.pool_radius);
+        // The evidence so far follows the camera (the rounded shift at the centre).
+        let (qx, qy) = s.apply(cxc, cyc);
+        let shift = ((qx - cxc).round() as isize, (qy - cyc).round() as isize);
+        shift_in_place(&mut self.ev_x, &mut self.pool_tmp, shift);
+        shift_in_place(&mut self.ev_y, &mut self.pool_tmp, shift);
         for (((e, ex), ey), (&vx, &vy)) in self
             .evidence
             .as_mut_slice()
@@ -987,10 +1007,10 @@ impl ImoDetector {
                 continue;
             }
             let full = PixelBox {
-                x0: c.bbox.x0 * sc,
-                y0: c.bbox.y0 * sc,
-                x1: ((c.bbox.x1 + 1) * sc - 1).min(w - 1),
-                y1: ((c.bbox.y1 + 1) * sc - 1).min(h - 1),
+                x0: c.tight.x0 * sc,
+                y0: c.tight.y0 * sc,
+                x1: ((c.tight.x1 + 1) * sc - 1).min(w - 1),
+                y1: ((c.tight.y1 + 1) * sc - 1).min(h - 1),
             };
             let age = self
                 .prev_objects
@@ -1189,6 +1209,7 @@ impl ImoDetector {
                     c.residual_n += 1;
                 }
                 c.strong |= ev[x] >= hi;
+                c.peak = c.peak.max(ev[x]);
             }
         }
     }
@@ -1227,7 +1248,68 @@ impl ImoDetector {
                 self.comps[i].area = 0;
             }
         }
+        // Tight boxes: the pixels of a group with at least `box_fraction` of its peak.
+        for c in &mut self.comps {
+            c.tight = PixelBox {
+                x0: usize::MAX,
+                y0: usize::MAX,
+                x1: 0,
+                y1: 0,
+            };
+        }
+        let frac = self.params.box_fraction;
+        let lo = self.params.evidence_low;
+        let (w, h) = self.labels.size();
+        for y in 0..h {
+            let (lr, ev) = (self.labels.row(y), self.evidence.row(y));
+            for x in 0..w {
+                let l = lr[x];
+                if l == 0 {
+                    continue;
+                }
+                let g = self.groups[self.remap[l as usize] as usize] as usize;
+                let c = &mut self.comps[g];
+                if ev[x] >= lo.max(frac * c.peak) && ev[x] > 0.0 {
+                    c.tight.x0 = c.tight.x0.min(x);
+                    c.tight.y0 = c.tight.y0.min(y);
+                    c.tight.x1 = c.tight.x1.max(x);
+                    c.tight.y1 = c.tight.y1.max(y);
+                }
+            }
+        }
+        for c in &mut self.comps {
+            if c.tight.x0 > c.tight.x1 {
+                c.tight = c.bbox;
+            }
+        }
     }
+}
+
+/// `img(p) = img(p + shift)` (zero where that falls outside); `tmp` is scratch of the
+/// same size.
+fn shift_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, (dx, dy): (isize, isize)) {
+    if dx == 0 && dy == 0 {
+        return;
+    }
+    let (w, h) = img.size();
+    for y in 0..h {
+        let out = tmp.row_mut(y);
+        let sy = y as isize + dy;
+        if sy < 0 || sy >= h as isize {
+            out.fill(0.0);
+            continue;
+        }
+        let src = img.row(sy as usize);
+        for (x, o) in out.iter_mut().enumerate() {
+            let sx = x as isize + dx;
+            *o = if sx >= 0 && sx < w as isize {
+                src[sx as usize]
+            } else {
+                0.0
+            };
+        }
+    }
+    std::mem::swap(img, tmp);
 }
 
 /// Mean over the `(2r+1)^2` window (zero outside the image) in place; `tmp` is scratch
