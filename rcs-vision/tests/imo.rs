@@ -419,3 +419,39 @@ mod node {
         );
     }
 }
+
+/// Objects reported on frames `4..frames` of an outdoor sequence without vehicles.
+fn outdoor_static_reports(seed: u64, frames: usize) -> usize {
+    use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
+    let scene = OutdoorScene::new(OutdoorParams {
+        seed,
+        vehicles: 0,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut det = ImoDetector::new(ImoParams::default()).unwrap();
+    let mut out = ImoDetections::new();
+    let mut reported = 0;
+    for k in 0..frames {
+        det.process(&scene.render(k).0.view(), &mut out).unwrap();
+        if k >= 4 {
+            reported += out.objects.len();
+        }
+    }
+    reported
+}
+
+#[test]
+fn outdoor_static_scene_seen_from_a_moving_camera() {
+    for seed in [2u64, 3] {
+        let n = outdoor_static_reports(seed, 16);
+        assert_eq!(n, 0, "seed {seed}: objects on a scene without vehicles");
+    }
+}
+
+#[test]
+fn outdoor_vehicles_are_found() {
+    // Seed 7 is one of the tuning seeds (one vehicle crossing the view).
+    let s = outdoor_score(7, 20, &ImoParams::default());
+    assert!(s.f1() >= 0.6, "{s:?}");
+}
