@@ -507,6 +507,13 @@ fn solve8(m: &mut [[f64; 8]; 8], b: &mut [f64; 8]) -> Option<[f64; 8]> {
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
+/// Scratch of [`fit_planar`].
+#[derive(Debug, Default)]
+struct FitScratch {
+    res: Vec<f32>,
+    keys: Vec<u32>,
+}
+
 /// Robust fit of the planar flow to the samples (IRLS with Tukey weights, scale from
 /// the median absolute residual, starting from no motion). `scratch` holds residuals.
 #[allow(clippy::needless_range_loop)] // matrix code reads better indexed
@@ -514,7 +521,7 @@ fn fit_planar(
     samples: &[Sample],
     free: &[bool; 8],
     iterations: usize,
-    scratch: &mut Vec<f32>,
+    scratch: &mut FitScratch,
 ) -> (PlanarFlow, f32) {
     let mut model = [0.0f32; 8];
     let mut best = PlanarFlow::default();
@@ -523,17 +530,24 @@ fn fit_planar(
         return (best, sigma);
     }
     for _ in 0..iterations {
-        scratch.clear();
-        scratch.extend(samples.iter().map(|s| s.residual(&model).abs()));
-        let mid = scratch.len() / 2;
-        let (_, med, _) = scratch.select_nth_unstable_by(mid, f32::total_cmp);
-        sigma = (1.4826 * *med).max(0.02);
+        // Residuals, and the median of their magnitudes (as the bits of non-negative
+        // floats, which order like the floats).
+        scratch.res.clear();
+        scratch.keys.clear();
+        for smp in samples {
+            let r = smp.residual(&model);
+            scratch.res.push(r);
+            scratch.keys.push(r.abs().to_bits());
+        }
+        let mid = scratch.keys.len() / 2;
+        let (_, med, _) = scratch.keys.select_nth_unstable(mid);
+        sigma = (1.4826 * f32::from_bits(*med)).max(0.02);
         let inv_c = 1.0 / (4.685 * sigma);
         let mut m = [[0.0f64; 8]; 8];
         let mut b = [0.0f64; 8];
-        for s in samples {
-            let u = s.residual(&model) * inv_c;
-            if u.abs() >= 1.0 {
+        for (s, &r) in samples.iter().zip(&scratch.res) {
+            let u = r * inv_c;
+            if u.abs() >= 1.0 || u.is_nan() {
                 continue;
             }
             let w = (1.0 - u * u) * (1.0 - u * u);
@@ -670,7 +684,7 @@ pub struct ImoDetector {
     groups: Vec<u32>,
     reported: Vec<bool>,
     samples: Vec<Sample>,
-    scratch: Vec<f32>,
+    scratch: FitScratch,
     prev_objects: Vec<ImoObject>,
 }
 
@@ -716,7 +730,7 @@ impl ImoDetector {
             groups: Vec::new(),
             reported: Vec::new(),
             samples: Vec::new(),
-            scratch: Vec::new(),
+            scratch: FitScratch::default(),
             prev_objects: Vec::with_capacity(MAX_OBJECTS),
         })
     }
@@ -798,7 +812,8 @@ impl ImoDetector {
             let st = self.params.fit_stride;
             let n_samples = lw.div_ceil(st) * lh.div_ceil(st);
             self.samples.reserve(n_samples);
-            self.scratch.reserve(n_samples);
+            self.scratch.res.reserve(n_samples);
+            self.scratch.keys.reserve(n_samples);
             self.row_cost.reserve(lh);
             let n_labels = lw * lh / 2 + 2;
             self.parent.reserve(n_labels);
@@ -834,7 +849,7 @@ impl ImoDetector {
                         0,
                     );
                 } else {
-                    warp_planar_into(
+                    warp_planar_fast_into(
                         &prev_pyr[level].view(),
                         &cur_pyr[level].view(),
                         &s,
@@ -993,7 +1008,7 @@ impl ImoDetector {
         {
             *ex = *ex * pers + vx;
             *ey = *ey * pers + vy;
-            *e = ex.hypot(*ey);
+            *e = (*ex * *ex + *ey * *ey).sqrt();
         }
         // 5. Hysteresis, joined components, objects.
         self.flag_and_label(lw, lh);
@@ -1376,8 +1391,60 @@ fn displacement_border(
         + 2
 }
 
+/// [`warp_planar_into`] in `f32` with the row's terms hoisted (the per-frame path);
+/// agrees with it within one grey level.
+fn warp_planar_fast_into(
+    src: &ImageView<'_, u8>,
+    cur: &ImageView<'_, u8>,
+    s: &Similarity,
+    (far, ground, split): (&PlanarFlow, &PlanarFlow, usize),
+    (cx, cy, half): (f64, f64, f64),
+    dst: &mut Image<u8>,
+) {
+    let (w, h) = src.size();
+    if w < 2 || h < 2 {
+        warp_planar_into(src, cur, s, (far, ground, split), (cx, cy, half), dst);
+        return;
+    }
+    let (wf, hf) = ((w - 1) as f32, (h - 1) as f32);
+    let inv_half = (1.0 / half) as f32;
+    let (sa, sb, stx, sty) = (s.a as f32, s.b as f32, s.tx as f32, s.ty as f32);
+    let (cxf, cyf) = (cx as f32, cy as f32);
+    for y in 0..h {
+        let yn = (y as f32 - cyf) * inv_half;
+        let a = if y < split { far } else { ground }.to_f32();
+        // u = (a0 + a2 yn) + xn (a1 + a6 xn + a7 yn), v = (a3 + a5 yn + a7 yn^2) + xn (a4 + a6 yn).
+        let (u0, u1) = (a[0] + a[2] * yn, a[1] + a[7] * yn);
+        let (v0, v1) = (a[3] + a[5] * yn + a[7] * yn * yn, a[4] + a[6] * yn);
+        let crow = cur.row(y);
+        let out = dst.row_mut(y);
+        let yf = y as f32;
+        for (x, o) in out.iter_mut().enumerate() {
+            let xf = x as f32;
+            let xn = (xf - cxf) * inv_half;
+            let u = u0 + xn * (u1 + a[6] * xn);
+            let v = v0 + xn * v1;
+            let (px, py) = (xf - u, yf - v);
+            let qx = sa * px - sb * py + stx;
+            let qy = sb * px + sa * py + sty;
+            if !(qx >= 0.0 && qy >= 0.0 && qx <= wf && qy <= hf) {
+                *o = crow[x];
+                continue;
+            }
+            let (x0, y0) = (qx as usize, qy as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (qx - x0 as f32, qy - y0 as f32);
+            let (r0, r1) = (src.row(y0), src.row(y1));
+            let top = r0[x0] as f32 + fx * (r0[x1] as f32 - r0[x0] as f32);
+            let bot = r1[x0] as f32 + fx * (r1[x1] as f32 - r1[x0] as f32);
+            *o = (top + fy * (bot - top) + 0.5) as u8;
+        }
+    }
+}
+
 /// `dst(p) = src(s(p - model(p)))`, bilinear, with the far model above row `split`
-/// and the ground model from it on; outside the source: `cur(p)`.
+/// and the ground model from it on; outside the source: `cur(p)`. The scalar
+/// reference of [`warp_planar_fast_into`].
 fn warp_planar_into(
     src: &ImageView<'_, u8>,
     cur: &ImageView<'_, u8>,
@@ -1529,5 +1596,88 @@ impl DetectionScore {
         } else {
             2.0 * p * r / (p + r)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_planar_warp_matches_the_reference() {
+        let src = Image::from_fn(61, 47, |x, y| ((x * 37 + y * 91 + x * y) % 251) as u8);
+        let cur = Image::from_fn(61, 47, |x, y| ((x + y) % 7) as u8);
+        let far = PlanarFlow {
+            a: [0.3, -0.2, 0.0, 0.4, 0.1, 0.0, 0.0, 0.0],
+        };
+        let ground = PlanarFlow {
+            a: [-0.5, 0.7, 0.2, 0.9, -0.3, 1.1, 0.4, -0.6],
+        };
+        let s = Similarity::about(1.01, 0.02, 1.3, -0.7, 30.0, 23.0);
+        let geo = (30.0, 23.0, 30.5);
+        let (mut a, mut b) = (Image::new(61, 47), Image::new(61, 47));
+        warp_planar_into(
+            &src.view(),
+            &cur.view(),
+            &s,
+            (&far, &ground, 20),
+            geo,
+            &mut a,
+        );
+        warp_planar_fast_into(
+            &src.view(),
+            &cur.view(),
+            &s,
+            (&far, &ground, 20),
+            geo,
+            &mut b,
+        );
+        let mut differ = 0;
+        for (p, q) in a.as_slice().iter().zip(b.as_slice()) {
+            let d = (*p as i32 - *q as i32).abs();
+            // A source point on the border may fall either side in f32: then one of
+            // the two copies `cur`.
+            if d > 1 {
+                differ += 1;
+            }
+        }
+        assert!(differ <= 2, "{differ} pixels differ by more than 1");
+    }
+
+    #[test]
+    fn planar_fit_recovers_a_planar_field() {
+        let truth = PlanarFlow {
+            a: [0.4, -0.3, 0.2, -0.1, 0.25, 0.5, 0.3, -0.2],
+        };
+        let mut samples = Vec::new();
+        for j in 0..30 {
+            for i in 0..30 {
+                let (xn, yn) = (i as f32 / 15.0 - 1.0, j as f32 / 15.0 - 1.0);
+                let ang = (i * 7 + j * 13) as f32 * 0.37;
+                let (nx, ny) = (ang.cos(), ang.sin());
+                let (u, v) = truth.flow(xn as f64, yn as f64);
+                // Every 10th sample an outlier (an independently moving pixel).
+                let bad = if (i + j) % 10 == 0 { 2.0 } else { 0.0 };
+                samples.push(Sample {
+                    row: j,
+                    xn,
+                    yn,
+                    nx,
+                    ny,
+                    s: nx * u as f32 + ny * v as f32 + bad,
+                });
+            }
+        }
+        let (fit, _) = fit_planar(&samples, &GROUND_TERMS, 6, &mut FitScratch::default());
+        for (f, t) in fit.a.iter().zip(&truth.a) {
+            assert!((f - t).abs() < 1e-3, "{:?} vs {:?}", fit.a, truth.a);
+        }
+        // Expansion about (0.2, -0.1): the focus of expansion is the field's zero.
+        let k = 0.05;
+        let e = PlanarFlow {
+            a: [-0.2 * k, k, 0.0, 0.1 * k, 0.0, k, 0.0, 0.0],
+        };
+        let (x, y) = e.zero(3.0).unwrap();
+        assert!((x - 0.2).abs() < 1e-9 && (y + 0.1).abs() < 1e-9, "{x} {y}");
     }
 }
