@@ -257,6 +257,10 @@ fn outdoor_f1_table() {
             s.f1()
         );
     }
+    let fp: usize = (1..=20)
+        .map(|seed| outdoor_static_reports(seed, frames))
+        .sum();
+    println!("scenes without vehicles, seeds 1-20: {fp} objects reported");
     for (name, s) in ["tuned (odd seeds)", "held out (even seeds)"]
         .iter()
         .zip(&halves)
