@@ -14,9 +14,11 @@
 //! 3. fits the ego-motion of the ground: the 8-parameter planar flow (the instantaneous
 //!    homography `u = a0 + a1 x + a2 y + a6 x^2 + a7 x y`, `v = a3 + a4 x + a5 y +
 //!    a6 x y + a7 y^2`) to the normal-flow constraints by iteratively reweighted least
-//!    squares (Tukey weights, scale from the median absolute residual), then warps the
-//!    previous frame by the fitted field and refines it once more (one Gauss-Newton
-//!    registration step, so large ground motion near the camera is linearised well);
+//!    squares (Tukey weights, scale from the median absolute residual); above a
+//!    fitted split row a far-field layer (translation and shear along the band) takes
+//!    the hills. With `registration_passes > 1` it then warps the previous frame by the
+//!    fitted fields and refines them (Gauss-Newton registration steps; measured no
+//!    better on the outdoor sequences, so off by default);
 //! 4. scores each pixel by its residual normal flow (pixels per frame, the temporal
 //!    residual divided by the gradient magnitude), the smaller of the residual to the
 //!    ground model and to the far field (no motion left after step 1), and
@@ -201,10 +203,10 @@ impl Default for ImoParams {
         Self {
             working_level: 1,
             compensate_rotation: true,
-            min_gradient: 4.0,
+            min_gradient: 3.0,
             fit_stride: 2,
             fit_iterations: 4,
-            registration_passes: 2,
+            registration_passes: 1,
             far_field: true,
             violation_px: 0.2,
             residual_cap_px: 1.0,
