@@ -5,6 +5,54 @@ use rcs_vision::imo::{
     DetectionScore, ImoDetections, ImoDetector, ImoParams, PixelBox, match_boxes,
 };
 use rcs_vision::synthetic::{Affine2, Texture};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// Counts allocations of the thread that set `COUNTING` while it is set (the
+/// node-cycle test; other tests run on other threads meanwhile).
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+fn counting() -> bool {
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
+
+fn set_counting(on: bool) {
+    COUNTING.with(|c| c.set(on));
+}
+
+#[allow(unsafe_code)]
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if counting() {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 const W: usize = 192;
 const H: usize = 160;
@@ -112,4 +160,302 @@ fn bad_input_is_a_clear_error() {
     let mut p = ImoParams::default();
     assert!(p.set("blocks", "0").is_err());
     assert!(p.set("nope", "1").is_err());
+}
+
+/// Object-level counts of the detector on one generated outdoor sequence: detections
+/// against truth boxes of vehicles of at least `MIN_TRUTH_AREA` pixels, matched at
+/// IoU >= 0.5, on frames `WARM_UP..frames`; a detection matching a smaller truth
+/// vehicle counts neither way.
+fn outdoor_score(seed: u64, frames: usize, params: &ImoParams) -> DetectionScore {
+    use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
+    const MIN_TRUTH_AREA: usize = 60;
+    const WARM_UP: usize = 4;
+    let scene = OutdoorScene::new(OutdoorParams {
+        seed,
+        vehicles: 1 + (seed % 3) as usize,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut det = ImoDetector::new(params.clone()).unwrap();
+    let mut out = ImoDetections::new();
+    let mut score = DetectionScore::default();
+    for k in 0..frames {
+        let (f, labels) = scene.render(k);
+        det.process(&f.view(), &mut out).unwrap();
+        if k < WARM_UP {
+            continue;
+        }
+        let truth = scene.truth_objects(&labels.view());
+        let to_box = |o: &rcs_vision::outdoor::TruthObject| PixelBox {
+            x0: o.x0,
+            y0: o.y0,
+            x1: o.x1,
+            y1: o.y1,
+        };
+        let big: Vec<PixelBox> = truth
+            .iter()
+            .filter(|o| o.area >= MIN_TRUTH_AREA)
+            .map(to_box)
+            .collect();
+        let small: Vec<PixelBox> = truth
+            .iter()
+            .filter(|o| o.area < MIN_TRUTH_AREA)
+            .map(to_box)
+            .collect();
+        let boxes: Vec<PixelBox> = out
+            .objects
+            .iter()
+            .map(|o| o.bbox)
+            .filter(|b| !small.iter().any(|s| s.iou(b) >= 0.5))
+            .collect();
+        score.add(&boxes, &big, 0.5);
+    }
+    score
+}
+
+/// Parameters from `RCS_IMO_SET="key=value,key=value"` over the defaults.
+fn params_from_env() -> ImoParams {
+    let mut p = ImoParams::default();
+    if let Ok(s) = std::env::var("RCS_IMO_SET") {
+        for kv in s.split(',').filter(|kv| !kv.is_empty()) {
+            let (k, v) = kv.split_once('=').expect("key=value");
+            p.set(k, v).unwrap();
+        }
+    }
+    p
+}
+
+/// The F1 table over 20 seeds: odd seeds were used for tuning, even seeds were not.
+/// `cargo test -p rcs-vision --test imo -- --ignored --nocapture outdoor_f1_table`
+/// (`RCS_IMO_SET` overrides parameters, `RCS_IMO_FRAMES` the frames per seed).
+#[test]
+#[ignore = "about 20 s: the full table"]
+fn outdoor_f1_table() {
+    let params = params_from_env();
+    let frames: usize = std::env::var("RCS_IMO_FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30);
+    let mut halves = [DetectionScore::default(); 2];
+    println!("seed  half    tp  fp  fn  precision recall f1");
+    let only_odd = std::env::var("RCS_IMO_SEEDS").is_ok_and(|v| v == "odd");
+    for seed in (1..=20u64).filter(|s| !only_odd || s % 2 == 1) {
+        let s = outdoor_score(seed, frames, &params);
+        let half = (seed % 2 == 0) as usize;
+        let hs = &mut halves[half];
+        hs.true_positives += s.true_positives;
+        hs.false_positives += s.false_positives;
+        hs.false_negatives += s.false_negatives;
+        println!(
+            "{seed:4}  {}  {:4} {:3} {:3}  {:.3}     {:.3}  {:.3}",
+            ["tuned", "held "][half],
+            s.true_positives,
+            s.false_positives,
+            s.false_negatives,
+            s.precision(),
+            s.recall(),
+            s.f1()
+        );
+    }
+    let fp: usize = (1..=20)
+        .map(|seed| outdoor_static_reports(seed, frames))
+        .sum();
+    println!("scenes without vehicles, seeds 1-20: {fp} objects reported");
+    for (name, s) in ["tuned (odd seeds)", "held out (even seeds)"]
+        .iter()
+        .zip(&halves)
+    {
+        println!(
+            "{name}: precision {:.3} recall {:.3} f1 {:.3} ({s:?})",
+            s.precision(),
+            s.recall(),
+            s.f1()
+        );
+    }
+}
+
+mod node {
+    use super::*;
+    use rcs_core::*;
+    use rcs_vision::nodes::imo::{ImoNode, ImoNodeParams};
+
+    /// Writes frame `cycle % 12` of the approach-with-a-moving-square sequence.
+    struct Source {
+        frames: Vec<Image<u8>>,
+        out: Option<Writer<Image<u8>>>,
+    }
+
+    impl SensoryProcessing for Source {
+        fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+            self.out = Some(ports.writer("out")?);
+            Ok(())
+        }
+        fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            let f = self.frames[ctx.cycle() as usize % self.frames.len()].clone();
+            if let Some(w) = &mut self.out {
+                w.write(ctx.now(), f);
+            }
+            Ok(())
+        }
+    }
+
+    fn source() -> NodeDecl {
+        let frames = (0..12).map(|k| frame(k, true).0).collect();
+        NodeDecl::sp(Source { frames, out: None }).writes::<Image<u8>>("out")
+    }
+
+    fn levels() -> HierarchyConfig {
+        HierarchyConfig::new("imo").level(Level::Prim, PeriodSpec::Millis(50.0))
+    }
+
+    #[test]
+    fn imo_node_writes_detections_of_the_moving_square() {
+        let mut registry = Registry::with_builtins();
+        rcs_vision::nodes::imo::register(&mut registry).unwrap();
+        let h = levels()
+            .node(NodeConfig::decl("camera", source(), Level::Prim).wire("out", "frame"))
+            .node(
+                NodeConfig::kind("imo", "imo_detector", Level::Prim)
+                    .params(Params::ron("(imo: (compensate_rotation: false))"))
+                    .wire("image", "frame")
+                    .wire("detections", "movers"),
+            )
+            .build(&registry)
+            .unwrap();
+        let mut sim = SimExecutor::new(h);
+        sim.run_for(Duration::from_millis(50 * 10));
+        let d = sim
+            .blackboard()
+            .latest::<Arc<ImoDetections>>("movers")
+            .unwrap()
+            .unwrap();
+        assert_eq!(d.value.frame_index, 9);
+        assert_eq!(d.value.mask.size(), (W, H));
+        let truth = frame(9, true).1;
+        let best = d
+            .value
+            .objects
+            .iter()
+            .map(|o| o.bbox.iou(&truth))
+            .fold(0.0, f64::max);
+        assert!(best >= 0.3, "{:?}", d.value.objects);
+        let o = &d.value.objects[0];
+        assert!(o.confidence > 0.0 && o.confidence <= 1.0 && o.mean_residual_px > 0.0);
+        let (cx, cy) = o.centroid;
+        assert!(cx >= o.bbox.x0 as f64 && cx <= o.bbox.x1 as f64 && cy >= o.bbox.y0 as f64);
+    }
+
+    #[test]
+    fn imo_node_bad_params_name_the_field() {
+        let mut registry = Registry::with_builtins();
+        rcs_vision::nodes::imo::register(&mut registry).unwrap();
+        let err = levels()
+            .node(
+                NodeConfig::kind("imo", "imo_detector", Level::Prim)
+                    .params(Params::ron("(imo: (persistence: 2.0))"))
+                    .wire("image", "frame"),
+            )
+            .external("frame")
+            .build(&registry)
+            .err()
+            .expect("an out-of-range value is an error");
+        assert!(err.to_string().contains("persistence"), "{err}");
+    }
+
+    /// Runs `inner`, counting its allocations after 20 cycles.
+    struct Counted<N>(N);
+
+    impl<N: SensoryProcessing> SensoryProcessing for Counted<N> {
+        fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+            self.0.configure(ports)
+        }
+        fn start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            self.0.start(ctx)
+        }
+        fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            set_counting(ctx.cycle() >= 20);
+            let r = self.0.cycle(ctx);
+            set_counting(false);
+            r
+        }
+    }
+
+    #[test]
+    fn warmed_up_imo_node_cycles_do_not_allocate() {
+        // The counter sees an allocation while counting.
+        set_counting(true);
+        let probe = std::hint::black_box(vec![1u8; 16]);
+        set_counting(false);
+        assert!(ALLOCS.swap(0, Ordering::Relaxed) >= 1);
+        drop(probe);
+        let node = ImoNode::new(ImoNodeParams {
+            width: W,
+            height: H,
+            ..Default::default()
+        })
+        .unwrap();
+        let h = levels()
+            .node(NodeConfig::decl("camera", source(), Level::Prim).wire("out", "frame"))
+            .node(
+                NodeConfig::decl(
+                    "imo",
+                    NodeDecl::sp(Counted(node))
+                        .reads::<Image<u8>>("image")
+                        .writes::<Arc<ImoDetections>>("detections"),
+                    Level::Prim,
+                )
+                .wire("image", "frame"),
+            )
+            .build(&Registry::new())
+            .unwrap();
+        let mut sim = SimExecutor::new(h);
+        sim.run_for(Duration::from_millis(50 * 36));
+        let d = sim
+            .blackboard()
+            .latest::<Arc<ImoDetections>>("detections")
+            .unwrap()
+            .unwrap();
+        assert_eq!(d.value.frame_index, 35);
+        assert_eq!(
+            ALLOCS.load(Ordering::Relaxed),
+            0,
+            "allocations in warm cycles"
+        );
+    }
+}
+
+/// Objects reported on frames `4..frames` of an outdoor sequence without vehicles.
+fn outdoor_static_reports(seed: u64, frames: usize) -> usize {
+    use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
+    let scene = OutdoorScene::new(OutdoorParams {
+        seed,
+        vehicles: 0,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut det = ImoDetector::new(ImoParams::default()).unwrap();
+    let mut out = ImoDetections::new();
+    let mut reported = 0;
+    for k in 0..frames {
+        det.process(&scene.render(k).0.view(), &mut out).unwrap();
+        if k >= 4 {
+            reported += out.objects.len();
+        }
+    }
+    reported
+}
+
+#[test]
+fn outdoor_static_scene_seen_from_a_moving_camera() {
+    for seed in [2u64, 3] {
+        let n = outdoor_static_reports(seed, 16);
+        assert_eq!(n, 0, "seed {seed}: objects on a scene without vehicles");
+    }
+}
+
+#[test]
+fn outdoor_vehicles_are_found() {
+    // Seed 7 is one of the tuning seeds (one vehicle crossing the view).
+    let s = outdoor_score(7, 20, &ImoParams::default());
+    assert!(s.f1() >= 0.6, "{s:?}");
 }
