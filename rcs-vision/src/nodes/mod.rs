@@ -46,8 +46,7 @@
 //!   allocates once).
 //! - Errors (a frame too small, say) fault the node with the algorithm's message.
 //!
-//! Independent motion detection has no node yet: `rcs_vision::imo` is not in this
-//! branch.
+//! Independent motion detection is the `imo_detector` kind, in [`imo`].
 
 pub mod imo;
 
@@ -83,7 +82,7 @@ pub const MAX_LIU_FRAMES: usize = 9;
 const POOL: usize = 4;
 
 /// Registers every kind of this module (`camus_flow`, `liu_flow`, `flow_divergence`,
-/// `stabilizer`).
+/// `stabilizer`, and [`imo`]'s `imo_detector`).
 ///
 /// # Errors
 /// [`rcs_core::Error::DuplicateKind`] when one of the names is registered already.
@@ -92,6 +91,7 @@ pub fn register(registry: &mut Registry) -> Result<(), rcs_core::Error> {
     registry.register(LIU_FLOW, liu_flow)?;
     registry.register(FLOW_DIVERGENCE, flow_divergence)?;
     registry.register(STABILIZER, stabilizer)?;
+    imo::register(registry)?;
     Ok(())
 }
 
