@@ -29,7 +29,7 @@ fn file(rel: &str) -> String {
 }
 
 fn flow_only() -> String {
-    file("../rcs-log/examples/indoor_divergence_replay.ron")
+    file("../examples/indoor_divergence_replay.ron")
 }
 
 fn s(p: &Path) -> &str {

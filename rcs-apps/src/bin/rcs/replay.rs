@@ -41,7 +41,7 @@ re-run, which reproduces it (`rcs log diff LOG OUT` exits 0).
 
 Example, the indoor demo's camera through its flow node alone:
   rcs run examples/indoor_avoidance.ron --sim --duration 60s --record indoor.mcap
-  rcs replay indoor.mcap --hierarchy rcs-log/examples/indoor_divergence_replay.ron --record out.mcap --json
+  rcs replay indoor.mcap --hierarchy examples/indoor_divergence_replay.ron --record out.mcap --json
   rcs log diff indoor.mcap out.mcap --only /flow --only /divergence";
 
 /// Replay a log through a hierarchy.
