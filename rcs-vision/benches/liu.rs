@@ -29,8 +29,6 @@ fn bench(c: &mut Criterion) {
     let paper = LiuParams {
         levels: 1,
         warps: 1,
-        fill_iterations: 1,
-        fill_radius: 1,
         ..LiuParams::default()
     };
     let mut liu = Liu::new(paper.clone()).unwrap();

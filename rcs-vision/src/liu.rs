@@ -104,12 +104,13 @@ pub struct LiuParams {
     pub confidence_scale: f32,
     /// Residual velocity (pixels per frame) at which the fit's confidence halves.
     pub residual_scale: f32,
-    /// Radius of the confidence- and intensity-weighted fill-in of low-confidence pixels.
-    pub fill_radius: usize,
-    /// Intensity difference (grey levels) at which a neighbour's fill-in weight falls to
-    /// `exp(-1/2)`.
+    /// Spatial scale (standard deviation, pixels) of the confidence-weighted, edge-aware
+    /// fill-in of low-confidence pixels (0: blend with the 3x3 median instead).
+    pub fill_scale: f32,
+    /// Range scale of the fill-in (grey levels): an intensity step of `fill_sigma` is as
+    /// far as `fill_scale` pixels of distance.
     pub fill_sigma: f32,
-    /// Fill-in iterations per level.
+    /// Recursive-filter iterations of the fill-in (1 to 5; more is closer to a Gaussian).
     pub fill_iterations: usize,
     /// Pixels with a lower confidence are marked invalid (0: 100% density).
     pub min_confidence: f32,
@@ -135,9 +136,9 @@ impl Default for LiuParams {
             subsample: 0,
             confidence_scale: 1.0,
             residual_scale: 0.1,
-            fill_radius: 5,
+            fill_scale: 5.0,
             fill_sigma: 10.0,
-            fill_iterations: 5,
+            fill_iterations: 3,
             min_confidence: 0.0,
             median_radius: 1,
             temporal_smoothing: 0.0,
@@ -146,7 +147,7 @@ impl Default for LiuParams {
 }
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
-window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_radius, \
+window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
 fill_sigma, fill_iterations, min_confidence, median_radius, \
 temporal_smoothing";
 
@@ -206,14 +207,14 @@ impl LiuParams {
         check_positive("confidence_scale", self.confidence_scale)?;
         check_positive("residual_scale", self.residual_scale)?;
         check_positive("fill_sigma", self.fill_sigma)?;
-        if self.fill_radius > 7 {
-            return Err(invalid("fill_radius", self.fill_radius, "must be 0 to 7"));
+        if !(self.fill_scale.is_finite() && (0.0..=64.0).contains(&self.fill_scale)) {
+            return Err(invalid("fill_scale", self.fill_scale, "must be 0 to 64"));
         }
-        if self.fill_iterations > 10 {
+        if !(1..=5).contains(&self.fill_iterations) {
             return Err(invalid(
                 "fill_iterations",
                 self.fill_iterations,
-                "must be 0 to 10",
+                "must be 1 to 5",
             ));
         }
         if !(1..=3).contains(&self.order) {
@@ -291,7 +292,7 @@ impl LiuParams {
             "subsample" => self.subsample = parse_value("subsample", value)?,
             "confidence_scale" => self.confidence_scale = parse_value("confidence_scale", value)?,
             "residual_scale" => self.residual_scale = parse_value("residual_scale", value)?,
-            "fill_radius" => self.fill_radius = parse_value("fill_radius", value)?,
+            "fill_scale" => self.fill_scale = parse_value("fill_scale", value)?,
             "fill_sigma" => self.fill_sigma = parse_value("fill_sigma", value)?,
             "fill_iterations" => self.fill_iterations = parse_value("fill_iterations", value)?,
             "min_confidence" => self.min_confidence = parse_value("min_confidence", value)?,
@@ -451,8 +452,140 @@ pub(crate) fn min_eigenvalue_2x2(a: f64, b: f64, c: f64) -> f64 {
     0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt()
 }
 
+/// Smallest eigenvalue of the symmetric 2x2 matrix [[a, b], [b, c]], at least 0.
+#[inline(always)]
+fn min_eigenvalue_2x2_f32(a: f32, b: f32, c: f32) -> f32 {
+    let h = 0.5 * (a - c);
+    (0.5 * (a + c) - (h * h + b * b).sqrt()).max(0.0)
+}
+
+/// Closed-form solve of the symmetric 3x3 system `m x = r`, `m` given as its upper
+/// triangle `[m11, m12, m13, m22, m23, m33]`: the matrix is scaled to unit diagonal (so
+/// `f32` keeps its precision whatever the units of the unknowns), then solved by its
+/// adjugate. When the third unknown is undetermined the 2x2 translation block is solved
+/// alone (third unknown 0), and when that too is singular the result is 0.
+#[inline(always)]
+fn solve3_scaled(m: [f32; 6], r: [f32; 3]) -> [f32; 3] {
+    let [a11, a12, a13, a22, a23, a33] = m;
+    let ridge = 1e-7 * (a11 + a22 + a33).abs() + 1e-12;
+    let d1 = 1.0 / (a11.max(0.0) + ridge).sqrt();
+    let d2 = 1.0 / (a22.max(0.0) + ridge).sqrt();
+    let d3 = 1.0 / (a33.max(0.0) + ridge).sqrt();
+    let (b11, b22, b33) = (a11 * d1 * d1, a22 * d2 * d2, a33 * d3 * d3);
+    let (b12, b13, b23) = (a12 * d1 * d2, a13 * d1 * d3, a23 * d2 * d3);
+    let (r1, r2, r3) = (r[0] * d1, r[1] * d2, r[2] * d3);
+    let c11 = b22 * b33 - b23 * b23;
+    let c12 = b13 * b23 - b12 * b33;
+    let c13 = b12 * b23 - b13 * b22;
+    let c22 = b11 * b33 - b13 * b13;
+    let c23 = b12 * b13 - b11 * b23;
+    let c33 = b11 * b22 - b12 * b12;
+    let det = b11 * c11 + b12 * c12 + b13 * c13;
+    if det > 1e-5 {
+        let k = 1.0 / det;
+        [
+            d1 * k * (c11 * r1 + c12 * r2 + c13 * r3),
+            d2 * k * (c12 * r1 + c22 * r2 + c23 * r3),
+            d3 * k * (c13 * r1 + c23 * r2 + c33 * r3),
+        ]
+    } else if c33 > 1e-6 {
+        let k = 1.0 / c33;
+        [
+            d1 * k * (b22 * r1 - b12 * r2),
+            d2 * k * (b11 * r2 - b12 * r1),
+            0.0,
+        ]
+    } else {
+        [0.0; 3]
+    }
+}
+
+/// The 10 product images of the fast fit: at every pixel, the sums over its
+/// motion-constraint equations (see [`equations`], whose expansion column is `c = e[2] +
+/// e[5]`) of `a a, a b, b b, a c, b c, c c, a d, b d, c d, d d`, in that order.
+fn products<const ORDER: u8>(
+    d: &[Image<f32>],
+    n: usize,
+    sigma: f32,
+    sigma_t: f32,
+    prods: &mut [Image<f32>],
+) {
+    let [paa, pab, pbb, pac, pbc, pcc, pad, pbd, pcd, pdd] = prods else {
+        return;
+    };
+    let (paa, pab, pbb) = (
+        &mut paa.as_mut_slice()[..n],
+        &mut pab.as_mut_slice()[..n],
+        &mut pbb.as_mut_slice()[..n],
+    );
+    let (pac, pbc, pcc) = (
+        &mut pac.as_mut_slice()[..n],
+        &mut pbc.as_mut_slice()[..n],
+        &mut pcc.as_mut_slice()[..n],
+    );
+    let (pad, pbd, pcd, pdd) = (
+        &mut pad.as_mut_slice()[..n],
+        &mut pbd.as_mut_slice()[..n],
+        &mut pcd.as_mut_slice()[..n],
+        &mut pdd.as_mut_slice()[..n],
+    );
+    let s = |k: usize| &d[k].as_slice()[..n];
+    // Derivatives above the order are not computed: stand-ins that are never read.
+    let s2 = |k: usize| if ORDER >= 2 { s(k) } else { s(DX) };
+    let s3 = |k: usize| if ORDER >= 3 { s(k) } else { s(DX) };
+    let (dx, dy, dt) = (s(DX), s(DY), s(DT));
+    let (dxx, dxy, dyy, dxt, dyt, dtt) = (s2(DXX), s2(DXY), s2(DYY), s2(DXT), s2(DYT), s2(DTT));
+    let (dxxx, dxxy, dxyy, dyyy) = (s3(DXXX), s3(DXXY), s3(DXYY), s3(DYYY));
+    let (dxxt, dyyt) = (s3(DXXT), s3(DYYT));
+    let s2c = sigma * sigma;
+    let (sx, st) = (sigma, sigma_t);
+    for i in 0..n {
+        let mut acc = [0.0f32; 10];
+        let mut add = |a: f32, b: f32, c: f32, e: f32| {
+            acc[0] += a * a;
+            acc[1] += a * b;
+            acc[2] += b * b;
+            acc[3] += a * c;
+            acc[4] += b * c;
+            acc[5] += c * c;
+            acc[6] += a * e;
+            acc[7] += b * e;
+            acc[8] += c * e;
+            acc[9] += e * e;
+        };
+        if ORDER == 1 {
+            add(dx[i], dy[i], 0.0, dt[i]);
+        } else {
+            add(dx[i], dy[i], s2c * (dxx[i] + dyy[i]), dt[i]);
+            let (t1, t2, t3) = if ORDER >= 3 {
+                (
+                    s2c * (dxxx[i] + dxyy[i]),
+                    s2c * (dxxy[i] + dyyy[i]),
+                    s2c * (dxxt[i] + dyyt[i]),
+                )
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            add(sx * dxx[i], sx * dxy[i], sx * (t1 + dx[i]), sx * dxt[i]);
+            add(sx * dxy[i], sx * dyy[i], sx * (t2 + dy[i]), sx * dyt[i]);
+            add(st * dxt[i], st * dyt[i], st * t3, st * dtt[i]);
+        }
+        paa[i] = acc[0];
+        pab[i] = acc[1];
+        pbb[i] = acc[2];
+        pac[i] = acc[3];
+        pbc[i] = acc[4];
+        pcc[i] = acc[5];
+        pad[i] = acc[6];
+        pbd[i] = acc[7];
+        pcd[i] = acc[8];
+        pdd[i] = acc[9];
+    }
+}
+
 /// Largest per-pass flow increment, pixels (a gradient fit cannot see further).
 const MAX_INCREMENT: f64 = 3.0;
+const MAX_INCREMENT_F32: f32 = MAX_INCREMENT as f32;
 /// Smallest image side processed at the coarsest pyramid level.
 const MIN_LEVEL_SIDE: usize = 12;
 
@@ -478,6 +611,8 @@ pub struct Liu {
     expansion: Image<f32>,
     prev: Flow,
     has_prev: bool,
+    fill: GridFill,
+    scratch: Vec<f32>,
 }
 
 /// Window passes of one product image: (horizontal kernel, vertical kernel, moment image).
@@ -551,6 +686,8 @@ impl Liu {
             expansion: img(),
             prev: Flow::new(0, 0),
             has_prev: false,
+            fill: GridFill::new(params.fill_scale, params.fill_sigma, params.fill_iterations),
+            scratch: Vec::new(),
             params,
         })
     }
@@ -613,7 +750,9 @@ impl Liu {
         }
         let size = frames[0].size();
         for (i, f) in frames.iter().enumerate() {
-            check_size(&format!("frame {i}"), size, f.size())?;
+            if f.size() != size {
+                check_size(&format!("frame {i}"), size, f.size())?;
+            }
         }
         let (w, h) = size;
         if w == 0 || h == 0 {
@@ -677,6 +816,9 @@ impl Liu {
                 std::mem::swap(&mut self.u, &mut self.u2);
                 std::mem::swap(&mut self.v, &mut self.v2);
             }
+            if self.params.fill_scale > 0.0 {
+                self.fill.prepare(&self.pyr[l][t / 2]);
+            }
             for pass in 0..self.params.warps {
                 let zero = l == coarsest && pass == 0;
                 self.level_pass(l, zero)?;
@@ -696,7 +838,12 @@ impl Liu {
                 l -= 1;
             }
         }
-        if self.params.median_radius > 0 {
+        if self.params.median_radius == 1 {
+            median3_into(&self.u, &mut self.u2, &mut self.scratch);
+            median3_into(&self.v, &mut self.v2, &mut self.scratch);
+            std::mem::swap(&mut self.u, &mut self.u2);
+            std::mem::swap(&mut self.v, &mut self.v2);
+        } else if self.params.median_radius > 1 {
             median_into(&self.u, &mut self.u2, self.params.median_radius);
             median_into(&self.v, &mut self.v2, self.params.median_radius);
             std::mem::swap(&mut self.u, &mut self.u2);
@@ -779,9 +926,9 @@ impl Liu {
             self.u.as_mut_slice()[i] = su;
             self.v.as_mut_slice()[i] = sv;
         }
-        if self.params.fill_radius == 0 || self.params.fill_iterations == 0 {
-            median_into(&self.u, &mut self.u2, 1);
-            median_into(&self.v, &mut self.v2, 1);
+        if self.params.fill_scale <= 0.0 {
+            median3_into(&self.u, &mut self.u2, &mut self.scratch);
+            median3_into(&self.v, &mut self.v2, &mut self.scratch);
             let conf = self.conf.as_slice();
             for i in 0..w * h {
                 let k = conf[i];
@@ -791,20 +938,7 @@ impl Liu {
                 *v = k * *v + (1.0 - k) * self.v2.as_slice()[i];
             }
         } else {
-            for _ in 0..self.params.fill_iterations {
-                fill_into(
-                    &self.u,
-                    &self.v,
-                    &self.conf,
-                    &self.pyr[l][t / 2],
-                    self.params.fill_radius,
-                    self.params.fill_sigma,
-                    &mut self.u2,
-                    &mut self.v2,
-                );
-                std::mem::swap(&mut self.u, &mut self.u2);
-                std::mem::swap(&mut self.v, &mut self.v2);
-            }
+            self.fill.apply(&mut self.u, &mut self.v, &self.conf);
         }
         Ok(())
     }
@@ -816,27 +950,11 @@ impl Liu {
         for p in &mut self.prods {
             p.resize(w, h);
         }
-        let (order, sigma, sigma_t) = (self.params.order, self.params.sigma, self.params.sigma_t);
-        let mut eq = [[0.0f32; 7]; 4];
-        for i in 0..n {
-            let m = equations(&self.deriv, i, order, sigma, sigma_t, &mut eq);
-            let mut acc = [0.0f32; 10];
-            for e in &eq[..m] {
-                let (a, b, c, d) = (e[0], e[1], e[2] + e[5], e[6]);
-                acc[PAA] += a * a;
-                acc[PAB] += a * b;
-                acc[PBB] += b * b;
-                acc[PAC] += a * c;
-                acc[PBC] += b * c;
-                acc[PCC] += c * c;
-                acc[PAD] += a * d;
-                acc[PBD] += b * d;
-                acc[PCD] += c * d;
-                acc[PDD] += d * d;
-            }
-            for (p, &v) in self.prods.iter_mut().zip(&acc) {
-                p.as_mut_slice()[i] = v;
-            }
+        let (sigma, sigma_t) = (self.params.sigma, self.params.sigma_t);
+        match self.params.order {
+            1 => products::<1>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
+            2 => products::<2>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
+            _ => products::<3>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
         }
         for m in &mut self.mom {
             m.resize(w, h);
@@ -882,41 +1000,57 @@ impl Liu {
                 );
             }
         }
-        let tau = f64::from(self.params.confidence_scale);
-        let rho2 = f64::from(self.params.residual_scale).powi(2);
+        let tau = self.params.confidence_scale;
+        let inv_rho2 = 1.0 / (self.params.residual_scale * self.params.residual_scale);
+        let g = |k: usize| &self.mom[k].as_slice()[..n];
+        let (paa, pab, pbb, pac, pbc, pcc, pad, pbd, pcd, pdd) = (
+            g(PAA),
+            g(PAB),
+            g(PBB),
+            g(PAC),
+            g(PBC),
+            g(PCC),
+            g(PAD),
+            g(PBD),
+            g(PCD),
+            g(PDD),
+        );
+        let (wx_aa, wx_ab, wx_ac, wx_ad, wy_ab, wy_bb, wy_bc, wy_bd) = (
+            g(WX_AA),
+            g(WX_AB),
+            g(WX_AC),
+            g(WX_AD),
+            g(WY_AB),
+            g(WY_BB),
+            g(WY_BC),
+            g(WY_BD),
+        );
+        let (wxx_aa, wxy_ab, wyy_bb) = (g(WXX_AA), g(WXY_AB), g(WYY_BB));
+        let conf = &mut self.conf.as_mut_slice()[..n];
+        let u2 = &mut self.u2.as_mut_slice()[..n];
+        let v2 = &mut self.v2.as_mut_slice()[..n];
+        let ex = &mut self.expansion.as_mut_slice()[..n];
         for i in 0..n {
-            let g = |k: usize| f64::from(self.mom[k].as_slice()[i]);
-            let n11 = g(PAA);
-            let n12 = g(PAB);
-            let n22 = g(PBB);
-            let n13 = g(WX_AA) + g(WY_AB) + g(PAC);
-            let n23 = g(WX_AB) + g(WY_BB) + g(PBC);
+            let n11 = paa[i];
+            let n12 = pab[i];
+            let n22 = pbb[i];
+            let n13 = wx_aa[i] + wy_ab[i] + pac[i];
+            let n23 = wx_ab[i] + wy_bb[i] + pbc[i];
             let n33 =
-                g(WXX_AA) + 2.0 * g(WXY_AB) + g(WYY_BB) + 2.0 * g(WX_AC) + 2.0 * g(WY_BC) + g(PCC);
-            let r = [-g(PAD), -g(PBD), -(g(WX_AD) + g(WY_BD) + g(PCD))];
-            let ridge = 1e-9 * (n11 + n22 + n33) + 1e-12;
-            let m = [
-                [n11 + ridge, n12, n13],
-                [n12, n22 + ridge, n23],
-                [n13, n23, n33 + ridge],
-            ];
-            let (du, dv, s) = match solve(m, r) {
-                Some(x) => (x[0], x[1], x[2]),
-                None => match solve([[n11 + ridge, n12], [n12, n22 + ridge]], [r[0], r[1]]) {
-                    Some(x) => (x[0], x[1], 0.0),
-                    None => (0.0, 0.0, 0.0),
-                },
-            };
-            let lmin = min_eigenvalue_2x2(n11, n12, n22).max(0.0);
+                wxx_aa[i] + 2.0 * wxy_ab[i] + wyy_bb[i] + 2.0 * (wx_ac[i] + wy_bc[i]) + pcc[i];
+            let r = [-pad[i], -pbd[i], -(wx_ad[i] + wy_bd[i] + pcd[i])];
+            let x = solve3_scaled([n11, n12, n13, n22, n23, n33], r);
+            let (du, dv, s) = (x[0], x[1], x[2]);
+            let lmin = min_eigenvalue_2x2_f32(n11, n12, n22);
             // Residual of the fit, as a velocity variance: how well the model explains
             // the derivatives (large across motion boundaries).
-            let resid = (g(PDD) - (du * r[0] + dv * r[1] + s * r[2])).max(0.0);
+            let resid = (pdd[i] - (du * r[0] + dv * r[1] + s * r[2])).max(0.0);
             let rel = resid / (n11 + n22 + 1e-9);
-            let fit = 1.0 / (1.0 + rel / rho2);
-            self.conf.as_mut_slice()[i] = (fit * lmin / (lmin + tau)) as f32;
-            self.u2.as_mut_slice()[i] = du.clamp(-MAX_INCREMENT, MAX_INCREMENT) as f32;
-            self.v2.as_mut_slice()[i] = dv.clamp(-MAX_INCREMENT, MAX_INCREMENT) as f32;
-            self.expansion.as_mut_slice()[i] = s as f32;
+            let fit = 1.0 / (1.0 + rel * inv_rho2);
+            conf[i] = fit * lmin / (lmin + tau);
+            u2[i] = du.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
+            v2[i] = dv.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
+            ex[i] = s;
         }
     }
 
@@ -1019,59 +1153,278 @@ impl Liu {
     }
 }
 
-/// Confidence-weighted blending with the neighbourhood: each pixel keeps `c` of its own
-/// flow and takes `1 - c` from the average of its neighbours within `r`, weighted by their
-/// confidence and by their intensity similarity to it (so flow is not carried across
-/// intensity edges, where motion boundaries usually are).
-#[allow(clippy::too_many_arguments)]
-fn fill_into(
-    u: &Image<f32>,
-    v: &Image<f32>,
-    conf: &Image<f32>,
-    guide: &Image<f32>,
-    r: usize,
-    sigma: f32,
-    du: &mut Image<f32>,
-    dv: &mut Image<f32>,
-) {
-    let (w, h) = u.size();
-    du.resize(w, h);
-    dv.resize(w, h);
-    let r = r as isize;
-    let k = -0.5 / (sigma * sigma);
-    // Intensity weights by whole grey levels of difference (no exp per neighbour).
-    let mut lut = [0.0f32; 257];
-    for (d, l) in lut.iter_mut().enumerate() {
-        *l = (k * (d * d) as f32).exp();
+/// Median of three.
+#[inline(always)]
+fn med3(a: f32, b: f32, c: f32) -> f32 {
+    a.min(b).max(a.max(b).min(c))
+}
+
+/// The 3x3 median of `src` (replicated borders) into `dst`: the same result as
+/// [`median_into`] with radius 1, by the column-sort network (sort each column of three,
+/// then the median is the median of the largest low, the median middle and the smallest
+/// high), branch-free over contiguous rows. `scratch` is resized as needed.
+pub(crate) fn median3_into(src: &Image<f32>, dst: &mut Image<f32>, scratch: &mut Vec<f32>) {
+    let (w, h) = src.size();
+    dst.resize(w, h);
+    if w == 0 || h == 0 {
+        return;
     }
-    let (us, vs, cs, gs) = (
-        u.as_slice(),
-        v.as_slice(),
-        conf.as_slice(),
-        guide.as_slice(),
-    );
+    let wp = w + 2;
+    scratch.resize(3 * wp, 0.0);
+    let (lo, rest) = scratch.split_at_mut(wp);
+    let (mi, hi) = rest.split_at_mut(wp);
+    let s = src.as_slice();
+    let out = dst.as_mut_slice();
     for y in 0..h {
-        let y0 = (y as isize - r).max(0) as usize;
-        let y1 = (y as isize + r).min(h as isize - 1) as usize;
-        for x in 0..w {
-            let x0 = (x as isize - r).max(0) as usize;
-            let x1 = (x as isize + r).min(w as isize - 1) as usize;
-            let i = y * w + x;
-            let g0 = gs[i];
-            let (mut sw, mut su, mut sv) = (1e-6f32, 1e-6 * us[i], 1e-6 * vs[i]);
-            for yy in y0..=y1 {
-                let row = yy * w;
-                for j in row + x0..=row + x1 {
-                    let d = ((gs[j] - g0).abs() + 0.5).min(256.0) as usize;
-                    let wt = cs[j] * lut[d];
-                    sw += wt;
-                    su += wt * us[j];
-                    sv += wt * vs[j];
+        let a = &s[y.saturating_sub(1) * w..][..w];
+        let b = &s[y * w..][..w];
+        let c = &s[(y + 1).min(h - 1) * w..][..w];
+        for ((((l, m), hh), (&p, &q)), &r) in lo[1..=w]
+            .iter_mut()
+            .zip(&mut mi[1..=w])
+            .zip(&mut hi[1..=w])
+            .zip(a.iter().zip(b))
+            .zip(c)
+        {
+            let (p, q) = (p.min(q), p.max(q));
+            let (q, r) = (q.min(r), q.max(r));
+            *l = p.min(q);
+            *m = p.max(q);
+            *hh = r;
+        }
+        for col in [&mut *lo, &mut *mi, &mut *hi] {
+            col[0] = col[1];
+            col[w + 1] = col[w];
+        }
+        let o = &mut out[y * w..][..w];
+        for (x, o) in o.iter_mut().enumerate() {
+            let l = lo[x].max(lo[x + 1]).max(lo[x + 2]);
+            let hh = hi[x].min(hi[x + 1]).min(hi[x + 2]);
+            let m = med3(mi[x], mi[x + 1], mi[x + 2]);
+            *o = med3(l, m, hh);
+        }
+    }
+}
+
+/// Confidence-weighted, edge-aware fill-in by a normalized convolution on a bilateral
+/// grid (Chen, Paris and Durand 2007): the flow times its confidence, and the confidence,
+/// are splatted into a coarse 3-D grid over (x, y, intensity), blurred there with a
+/// separable binomial kernel and read back by trilinear interpolation. Each pixel then
+/// keeps `c` of its own flow and takes `1 - c` from the confidence-weighted average of
+/// the pixels near it in space and in intensity (so flow is not carried across
+/// intensity edges, where motion boundaries usually are). The cost per pixel is fixed,
+/// whatever the spatial scale; the grid is small (a cell per `scale` pixels and per
+/// `range` grey levels).
+#[derive(Clone, Debug)]
+struct GridFill {
+    scale: f32,
+    range: f32,
+    rounds: usize,
+    /// Grid size with the 1-cell zero margins.
+    gw: usize,
+    gh: usize,
+    gz: usize,
+    /// Per pixel: the splat cell, and the trilinear slice's base cell and intensity
+    /// fraction.
+    splat: Vec<u32>,
+    base: Vec<u32>,
+    fz: Vec<f32>,
+    /// Per column and row: the slice's base cell offset and fraction.
+    col: Vec<(u32, f32)>,
+    row: Vec<(u32, f32)>,
+    /// Planar grids: confidence-weighted u, v and the confidence; blur scratch.
+    grid: [Vec<f32>; 3],
+    tmp: Vec<f32>,
+}
+
+/// Most intensity cells of the grid (the range scale grows for images of wider range).
+const MAX_GRID_Z: usize = 256;
+
+impl GridFill {
+    fn new(scale: f32, range: f32, rounds: usize) -> Self {
+        Self {
+            scale: scale.max(1.0),
+            range,
+            rounds,
+            gw: 0,
+            gh: 0,
+            gz: 0,
+            splat: Vec::new(),
+            base: Vec::new(),
+            fz: Vec::new(),
+            col: Vec::new(),
+            row: Vec::new(),
+            grid: [Vec::new(), Vec::new(), Vec::new()],
+            tmp: Vec::new(),
+        }
+    }
+
+    /// The grid coordinates of the pixels of the intensity image `guide` (once per
+    /// pyramid level).
+    fn prepare(&mut self, guide: &Image<f32>) {
+        let (w, h) = guide.size();
+        let g = guide.as_slice();
+        let (lo, hi) = g
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let (lo, hi) = if lo.is_finite() && hi.is_finite() {
+            (lo, hi)
+        } else {
+            (0.0, 0.0)
+        };
+        let range = self.range.max((hi - lo) / (MAX_GRID_Z - 3) as f32);
+        let inv_s = 1.0 / self.scale;
+        let inv_r = 1.0 / range;
+        // Cells 1..=n hold data; 0 and n + 1 are zero margins for the blur and slice.
+        let cells = |extent: f32| (extent.max(0.0).ceil() as usize) + 3;
+        self.gw = cells((w.max(1) - 1) as f32 * inv_s);
+        self.gh = cells((h.max(1) - 1) as f32 * inv_s);
+        self.gz = cells((hi - lo) * inv_r).min(MAX_GRID_Z);
+        let (gw, gh) = (self.gw, self.gh);
+        let axis = |n: usize, out: &mut Vec<(u32, f32)>| {
+            out.clear();
+            out.extend((0..n).map(|i| {
+                let p = i as f32 * inv_s + 1.0;
+                let p0 = p.floor();
+                (p0 as u32, p - p0)
+            }));
+        };
+        axis(w, &mut self.col);
+        axis(h, &mut self.row);
+        let n = w * h;
+        self.splat.resize(n, 0);
+        self.base.resize(n, 0);
+        self.fz.resize(n, 0.0);
+        let zmax = (self.gz - 2) as f32;
+        for y in 0..h {
+            let (ry, fy) = self.row[y];
+            let sy = (ry as f32 + fy + 0.5) as usize;
+            for x in 0..w {
+                let i = y * w + x;
+                let (cx, fx) = self.col[x];
+                let sx = (cx as f32 + fx + 0.5) as usize;
+                let z = ((g[i] - lo) * inv_r + 1.0).clamp(1.0, zmax);
+                let z0 = z.floor();
+                let sz = (z + 0.5) as usize;
+                self.splat[i] = ((sz * gh + sy) * gw + sx) as u32;
+                self.base[i] = ((z0 as usize * gh + ry as usize) * gw + cx as usize) as u32;
+                self.fz[i] = z - z0;
+            }
+        }
+        let cells = self.gw * self.gh * self.gz;
+        for gr in &mut self.grid {
+            gr.resize(cells, 0.0);
+        }
+        self.tmp.resize(cells, 0.0);
+    }
+
+    /// Blends `u`, `v` (the size of the prepared guide) with their confidence-weighted,
+    /// edge-aware neighbourhood average, `rounds` times.
+    fn apply(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
+        let (w, h) = u.size();
+        let n = w * h;
+        if self.splat.len() != n {
+            return;
+        }
+        let cs = &conf.as_slice()[..n];
+        for _ in 0..self.rounds {
+            for gr in &mut self.grid {
+                gr.fill(0.0);
+            }
+            {
+                let [ga, gb, gc] = &mut self.grid;
+                let (us, vs) = (&u.as_slice()[..n], &v.as_slice()[..n]);
+                for i in 0..n {
+                    let k = cs[i];
+                    let j = self.splat[i] as usize;
+                    ga[j] += k * us[i];
+                    gb[j] += k * vs[i];
+                    gc[j] += k;
                 }
             }
-            let c = cs[i];
-            du.as_mut_slice()[i] = c * us[i] + (1.0 - c) * su / sw;
-            dv.as_mut_slice()[i] = c * vs[i] + (1.0 - c) * sv / sw;
+            for gr in &mut self.grid {
+                blur_grid(gr, &mut self.tmp, self.gw, self.gh, self.gz);
+            }
+            let (gw, plane) = (self.gw, self.gw * self.gh);
+            let [ga, gb, gc] = &self.grid;
+            let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
+            for y in 0..h {
+                let fy = self.row[y].1;
+                for x in 0..w {
+                    let i = y * w + x;
+                    let fx = self.col[x].1;
+                    let fz = self.fz[i];
+                    let b = self.base[i] as usize;
+                    let mut acc = [0.0f32; 3];
+                    for (dz, wz) in [(0, 1.0 - fz), (plane, fz)] {
+                        for (dy, wy) in [(0, 1.0 - fy), (gw, fy)] {
+                            let j = b + dz + dy;
+                            let (w0, w1) = (wz * wy * (1.0 - fx), wz * wy * fx);
+                            for (a, gr) in acc.iter_mut().zip([ga, gb, gc]) {
+                                *a += w0 * gr[j] + w1 * gr[j + 1];
+                            }
+                        }
+                    }
+                    let k = cs[i];
+                    let inv = (1.0 - k) / (acc[2] + 1e-6);
+                    us[i] = k * us[i] + inv * (acc[0] + 1e-6 * us[i]);
+                    vs[i] = k * vs[i] + inv * (acc[1] + 1e-6 * vs[i]);
+                }
+            }
+        }
+    }
+}
+
+/// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid along its three axes (zero
+/// outside), with `tmp` of the same size.
+fn blur_grid(g: &mut [f32], tmp: &mut [f32], gw: usize, gh: usize, gz: usize) {
+    let cells = gw * gh * gz;
+    let (g, tmp) = (&mut g[..cells], &mut tmp[..cells]);
+    // x: rows of gw cells.
+    for (src, dst) in g.chunks_exact(gw).zip(tmp.chunks_exact_mut(gw)) {
+        dst[0] = 0.5 * src[0] + 0.25 * src.get(1).copied().unwrap_or(0.0);
+        for x in 1..gw - 1 {
+            dst[x] = 0.25 * (src[x - 1] + src[x + 1]) + 0.5 * src[x];
+        }
+        if gw > 1 {
+            dst[gw - 1] = 0.5 * src[gw - 1] + 0.25 * src[gw - 2];
+        }
+    }
+    // y and z: strided by gw and gw * gh; contiguous rows of gw cells, vectorized.
+    axis_blur(tmp, g, gw, gh, gz, gw);
+    axis_blur(g, tmp, gw, gh, gz, gw * gh);
+    g.copy_from_slice(tmp);
+}
+
+/// `dst = [1, 2, 1] / 4` along the axis of stride `stride` (`gw` for y, `gw gh` for z).
+fn axis_blur(src: &[f32], dst: &mut [f32], gw: usize, gh: usize, gz: usize, stride: usize) {
+    let len = if stride == gw { gh } else { gz };
+    let cells = gw * gh * gz;
+    let outer = cells / (stride * len);
+    for o in 0..outer {
+        for s in (0..stride).step_by(gw) {
+            for k in 0..len {
+                let at = o * stride * len + k * stride + s;
+                let d = &mut dst[at..at + gw];
+                let c = &src[at..at + gw];
+                for x in 0..gw {
+                    d[x] = 0.5 * c[x];
+                }
+                if k > 0 {
+                    let p = &src[at - stride..at - stride + gw];
+                    for x in 0..gw {
+                        d[x] += 0.25 * p[x];
+                    }
+                }
+                if k + 1 < len {
+                    let q = &src[at + stride..at + stride + gw];
+                    for x in 0..gw {
+                        d[x] += 0.25 * q[x];
+                    }
+                }
+            }
         }
     }
 }
@@ -1173,6 +1526,87 @@ mod tests {
         ] {
             for (p, q) in a.pixels().zip(b.pixels()) {
                 assert!((p - q).abs() < 2e-3 * (1.0 + q.abs()), "{p} vs {q}");
+            }
+        }
+    }
+
+    #[test]
+    fn fast_median_matches_the_reference() {
+        let mut rng = crate::synthetic::SplitMix64::new(3);
+        for (w, h) in [(1, 1), (2, 3), (7, 5), (33, 17)] {
+            let src = Image::from_fn(w, h, |_, _| rng.uniform(-5.0, 5.0) as f32);
+            let (mut a, mut b, mut scratch) = (Image::new(0, 0), Image::new(0, 0), Vec::new());
+            median_into(&src, &mut a, 1);
+            median3_into(&src, &mut b, &mut scratch);
+            assert_eq!(a, b, "{w}x{h}");
+        }
+    }
+
+    #[test]
+    fn closed_form_solve_matches_elimination() {
+        let mut rng = crate::synthetic::SplitMix64::new(8);
+        for _ in 0..200 {
+            // A random symmetric positive definite matrix with unknowns of mixed units.
+            let q: [[f64; 3]; 3] =
+                std::array::from_fn(|_| std::array::from_fn(|_| rng.uniform(-1.0, 1.0)));
+            let scale = [300.0, 40.0, 0.5];
+            let mut m = [[0.0f64; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    let dot: f64 = (0..3).map(|k| q[i][k] * q[j][k]).sum();
+                    m[i][j] = scale[i] * scale[j] * (dot + if i == j { 0.3 } else { 0.0 });
+                }
+            }
+            let r: [f64; 3] = std::array::from_fn(|i| scale[i] * rng.uniform(-1.0, 1.0));
+            let Some(x) = solve(m, r) else { continue };
+            let f = |v: f64| v as f32;
+            let y = solve3_scaled(
+                [
+                    f(m[0][0]),
+                    f(m[0][1]),
+                    f(m[0][2]),
+                    f(m[1][1]),
+                    f(m[1][2]),
+                    f(m[2][2]),
+                ],
+                [f(r[0]), f(r[1]), f(r[2])],
+            );
+            for k in 0..3 {
+                let tol = 1e-3 * (x[k].abs() + 1.0 / scale[k]);
+                assert!((f64::from(y[k]) - x[k]).abs() < tol, "{k}: {y:?} vs {x:?}");
+            }
+        }
+        // Singular: the translation block alone, then nothing.
+        let y = solve3_scaled([4.0, 0.0, 0.0, 1.0, 0.0, 0.0], [8.0, 3.0, 1.0]);
+        assert!((y[0] - 2.0).abs() < 1e-4 && (y[1] - 3.0).abs() < 1e-4 && y[2] == 0.0);
+        assert_eq!(solve3_scaled([0.0; 6], [1.0; 3]), [0.0; 3]);
+    }
+
+    #[test]
+    fn fill_spreads_confident_flow_within_regions_only() {
+        // Two intensity regions; confident flow (1 left, -1 right) on every fourth column,
+        // noise elsewhere.
+        let (w, h) = (40, 20);
+        let guide = Image::from_fn(w, h, |x, _| if x < 20 { 50.0 } else { 200.0 });
+        let conf = Image::from_fn(w, h, |x, _| if x % 4 == 1 { 1.0 } else { 0.0 });
+        let mut u = Image::from_fn(w, h, |x, y| match (x % 4, x < 20) {
+            (1, true) => 1.0,
+            (1, false) => -1.0,
+            _ => ((x * 7 + y * 3) % 5) as f32,
+        });
+        let mut v = Image::filled(w, h, 0.5f32);
+        let mut fill = GridFill::new(4.0, 10.0, 2);
+        fill.prepare(&guide);
+        fill.apply(&mut u, &mut v, &conf);
+        for y in 0..h {
+            for x in 0..w {
+                let expected = if x < 20 { 1.0 } else { -1.0 };
+                assert!(
+                    (u.get(x, y) - expected).abs() < 1e-3,
+                    "({x}, {y}): {}",
+                    u.get(x, y)
+                );
+                assert!((v.get(x, y) - 0.5).abs() < 1e-3);
             }
         }
     }

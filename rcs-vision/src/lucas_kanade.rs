@@ -77,7 +77,9 @@ impl BarronDerivatives {
         }
         let size = frames[0].size();
         for (i, f) in frames.iter().enumerate() {
-            check_size(&format!("frame {i}"), size, f.size())?;
+            if f.size() != size {
+                check_size(&format!("frame {i}"), size, f.size())?;
+            }
         }
         let (w, h) = size;
         if w == 0 || h == 0 {
