@@ -170,8 +170,97 @@ pub fn hermite_kernel(order: usize, radius: usize, sigma: f64) -> Result<Vec<f32
     Ok(k.into_iter().map(|c| c as f32).collect())
 }
 
+/// The parity of an odd-length kernel about its centre: `Some(1.0)` when symmetric,
+/// `Some(-1.0)` when antisymmetric (centre tap 0), `None` otherwise.
+fn parity(k: &[f32]) -> Option<f32> {
+    let r = k.len() / 2;
+    if k.len().is_multiple_of(2) {
+        return None;
+    }
+    if (1..=r).all(|j| k[r + j] == k[r - j]) {
+        Some(1.0)
+    } else if k[r] == 0.0 && (1..=r).all(|j| k[r + j] == -k[r - j]) {
+        Some(-1.0)
+    } else {
+        None
+    }
+}
+
 /// Horizontal correlation of a row-major `w x h` buffer with `k` (replicated borders).
+/// Symmetric and antisymmetric kernels (all Hermite and window kernels) are folded: each
+/// pair of taps `j, -j` costs one multiply.
 pub(crate) fn conv_h(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+    let r = k.len() / 2;
+    let Some(sign) = parity(k) else {
+        return conv_h_general(src, dst, w, h, k);
+    };
+    if w <= 2 * r {
+        return conv_h_general(src, dst, w, h, k);
+    }
+    let n = w - 2 * r;
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        let out = &mut dst[y * w..(y + 1) * w];
+        let inner = &mut out[r..r + n];
+        let c0 = k[r];
+        for (o, &s) in inner.iter_mut().zip(&row[r..r + n]) {
+            *o = c0 * s;
+        }
+        for j in 1..=r {
+            let c = k[r + j];
+            let (ahead, behind) = (&row[r + j..r + j + n], &row[r - j..r - j + n]);
+            if sign > 0.0 {
+                for ((o, &a), &b) in inner.iter_mut().zip(ahead).zip(behind) {
+                    *o += c * (a + b);
+                }
+            } else {
+                for ((o, &a), &b) in inner.iter_mut().zip(ahead).zip(behind) {
+                    *o += c * (a - b);
+                }
+            }
+        }
+        for x in (0..r).chain(w - r..w) {
+            out[x] = clamped_tap(row, x, k);
+        }
+    }
+}
+
+/// Vertical correlation of a row-major `w x h` buffer with `k` (replicated borders),
+/// folded like [`conv_h`].
+pub(crate) fn conv_v(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+    let Some(sign) = parity(k) else {
+        return conv_v_general(src, dst, w, h, k);
+    };
+    let r = k.len() / 2;
+    let row = |y: isize| {
+        let y = y.clamp(0, h as isize - 1) as usize;
+        &src[y * w..(y + 1) * w]
+    };
+    for y in 0..h {
+        let out = &mut dst[y * w..(y + 1) * w];
+        let c0 = k[r];
+        for (o, &s) in out.iter_mut().zip(row(y as isize)) {
+            *o = c0 * s;
+        }
+        for j in 1..=r {
+            let c = k[r + j];
+            let (ahead, behind) = (row(y as isize + j as isize), row(y as isize - j as isize));
+            if sign > 0.0 {
+                for ((o, &a), &b) in out.iter_mut().zip(ahead).zip(behind) {
+                    *o += c * (a + b);
+                }
+            } else {
+                for ((o, &a), &b) in out.iter_mut().zip(ahead).zip(behind) {
+                    *o += c * (a - b);
+                }
+            }
+        }
+    }
+}
+
+/// Horizontal correlation of a row-major `w x h` buffer with any `k` (replicated
+/// borders): the reference of [`conv_h`].
+pub(crate) fn conv_h_general(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
     let r = k.len() / 2;
     for y in 0..h {
         let row = &src[y * w..(y + 1) * w];
@@ -206,8 +295,9 @@ fn clamped_tap(row: &[f32], x: usize, k: &[f32]) -> f32 {
         .sum()
 }
 
-/// Vertical correlation of a row-major `w x h` buffer with `k` (replicated borders).
-pub(crate) fn conv_v(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+/// Vertical correlation of a row-major `w x h` buffer with any `k` (replicated borders):
+/// the reference of [`conv_v`].
+pub(crate) fn conv_v_general(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
     let r = (k.len() / 2) as isize;
     for y in 0..h {
         let out = &mut dst[y * w..(y + 1) * w];
@@ -499,6 +589,35 @@ mod tests {
                             "order {order} radius {radius} sigma {sigma} moment {m}: {got}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn folded_convolutions_match_the_general_ones() {
+        let (w, h) = (13, 9);
+        let src: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 101) as f32 - 50.0).collect();
+        let kernels = [
+            hermite_kernel(0, 2, 1.0).unwrap(),
+            hermite_kernel(1, 2, 1.0).unwrap(),
+            hermite_kernel(2, 3, 0.8).unwrap(),
+            hermite_kernel(3, 2, 1.0).unwrap(),
+            vec![0.2, 0.5, 0.1],
+        ];
+        for k in &kernels {
+            for (fast, general) in [
+                (
+                    conv_h as fn(&[f32], &mut [f32], usize, usize, &[f32]),
+                    conv_h_general as fn(&[f32], &mut [f32], usize, usize, &[f32]),
+                ),
+                (conv_v, conv_v_general),
+            ] {
+                let (mut a, mut b) = (vec![0.0; w * h], vec![0.0; w * h]);
+                fast(&src, &mut a, w, h, k);
+                general(&src, &mut b, w, h, k);
+                for (p, q) in a.iter().zip(&b) {
+                    assert!((p - q).abs() < 1e-3 * (1.0 + q.abs()), "{p} vs {q} ({k:?})");
                 }
             }
         }

@@ -335,13 +335,18 @@ const DXXT: usize = idx(2, 0, 1);
 const DXYT: usize = idx(1, 1, 1);
 const DYYT: usize = idx(0, 2, 1);
 
-fn mask_for(order: u8) -> u32 {
+/// The derivatives the fit of `model` needs up to `order` (`D_xyt` only enters the
+/// affine model's terms).
+fn mask_for(order: u8, model: MotionModel) -> u32 {
     let mut ids = vec![DX, DY, DT];
     if order >= 2 {
         ids.extend([DXX, DXY, DYY, DXT, DYT, DTT]);
     }
     if order >= 3 {
-        ids.extend([DXXX, DXXY, DXYY, DYYY, DXXT, DXYT, DYYT]);
+        ids.extend([DXXX, DXXY, DXYY, DYYY, DXXT, DYYT]);
+        if model == MotionModel::Affine {
+            ids.push(DXYT);
+        }
     }
     ids.iter().fold(0, |m, &i| m | (1 << i))
 }
@@ -668,7 +673,7 @@ impl Liu {
             .collect();
         let img = || Image::new(0, 0);
         Ok(Self {
-            mask: mask_for(params.order),
+            mask: mask_for(params.order, params.model),
             bank,
             wk: [w, w1, w2],
             pyr: Vec::new(),
@@ -893,19 +898,13 @@ impl Liu {
                 .apply_images_into(&self.pyr[l], self.mask, &mut self.deriv)?;
         } else {
             for k in 0..t {
-                let dt = k as f32 - c;
-                let src = &self.pyr[l][k];
                 let dst = &mut self.warped[k];
+                let src = &self.pyr[l][k];
                 dst.resize(w, h);
                 if k == t / 2 {
                     dst.as_mut_slice().copy_from_slice(src.as_slice());
-                    continue;
-                }
-                let sv = src.view();
-                let (us, vs) = (self.u.as_slice(), self.v.as_slice());
-                for (i, o) in dst.as_mut_slice().iter_mut().enumerate() {
-                    let (x, y) = ((i % w) as f32, (i / w) as f32);
-                    *o = sample_bilinear(&sv, x + dt * us[i], y + dt * vs[i]);
+                } else {
+                    warp_into(src, &self.u, &self.v, k as f32 - c, dst);
                 }
             }
             self.bank
@@ -1153,6 +1152,32 @@ impl Liu {
     }
 }
 
+/// `dst` = `src` warped by `dt` times the flow (`dst(x) = src(x + dt (u, v)(x))`),
+/// bilinear with replicated borders (as [`sample_bilinear`]), row by row.
+fn warp_into(src: &Image<f32>, u: &Image<f32>, v: &Image<f32>, dt: f32, dst: &mut Image<f32>) {
+    let (w, h) = src.size();
+    let s = src.as_slice();
+    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
+    let (x1max, y1max) = (w.saturating_sub(2), h.saturating_sub(2));
+    for y in 0..h {
+        let (ur, vr) = (&u.row(y)[..w], &v.row(y)[..w]);
+        let out = &mut dst.row_mut(y)[..w];
+        for x in 0..w {
+            let px = (x as f32 + dt * ur[x]).clamp(0.0, xmax);
+            let py = (y as f32 + dt * vr[x]).clamp(0.0, ymax);
+            let x0 = (px as usize).min(x1max);
+            let y0 = (py as usize).min(y1max);
+            let (fx, fy) = (px - x0 as f32, py - y0 as f32);
+            let x1 = (x0 + 1).min(w - 1);
+            let i0 = y0 * w;
+            let i1 = (y0 + 1).min(h - 1) * w;
+            let top = s[i0 + x0] + fx * (s[i0 + x1] - s[i0 + x0]);
+            let bottom = s[i1 + x0] + fx * (s[i1 + x1] - s[i1 + x0]);
+            out[x] = top + fy * (bottom - top);
+        }
+    }
+}
+
 /// Median of three.
 #[inline(always)]
 fn med3(a: f32, b: f32, c: f32) -> f32 {
@@ -1224,9 +1249,8 @@ struct GridFill {
     gw: usize,
     gh: usize,
     gz: usize,
-    /// Per pixel: the splat cell, and the trilinear slice's base cell and intensity
+    /// Per pixel: the base cell of its trilinear splat and slice, and its intensity
     /// fraction.
-    splat: Vec<u32>,
     base: Vec<u32>,
     fz: Vec<f32>,
     /// Per column and row: the slice's base cell offset and fraction.
@@ -1249,7 +1273,6 @@ impl GridFill {
             gw: 0,
             gh: 0,
             gz: 0,
-            splat: Vec::new(),
             base: Vec::new(),
             fz: Vec::new(),
             col: Vec::new(),
@@ -1294,21 +1317,16 @@ impl GridFill {
         axis(w, &mut self.col);
         axis(h, &mut self.row);
         let n = w * h;
-        self.splat.resize(n, 0);
         self.base.resize(n, 0);
         self.fz.resize(n, 0.0);
         let zmax = (self.gz - 2) as f32;
         for y in 0..h {
-            let (ry, fy) = self.row[y];
-            let sy = (ry as f32 + fy + 0.5) as usize;
+            let ry = self.row[y].0;
             for x in 0..w {
                 let i = y * w + x;
-                let (cx, fx) = self.col[x];
-                let sx = (cx as f32 + fx + 0.5) as usize;
+                let cx = self.col[x].0;
                 let z = ((g[i] - lo) * inv_r + 1.0).clamp(1.0, zmax);
                 let z0 = z.floor();
-                let sz = (z + 0.5) as usize;
-                self.splat[i] = ((sz * gh + sy) * gw + sx) as u32;
                 self.base[i] = ((z0 as usize * gh + ry as usize) * gw + cx as usize) as u32;
                 self.fz[i] = z - z0;
             }
@@ -1325,7 +1343,7 @@ impl GridFill {
     fn apply(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
         let (w, h) = u.size();
         let n = w * h;
-        if self.splat.len() != n {
+        if self.base.len() != n {
             return;
         }
         let cs = &conf.as_slice()[..n];
@@ -1334,14 +1352,32 @@ impl GridFill {
                 gr.fill(0.0);
             }
             {
+                // Trilinear splat (the transpose of the slice below).
+                let (gw, plane) = (self.gw, self.gw * self.gh);
                 let [ga, gb, gc] = &mut self.grid;
                 let (us, vs) = (&u.as_slice()[..n], &v.as_slice()[..n]);
-                for i in 0..n {
-                    let k = cs[i];
-                    let j = self.splat[i] as usize;
-                    ga[j] += k * us[i];
-                    gb[j] += k * vs[i];
-                    gc[j] += k;
+                for y in 0..h {
+                    let fy = self.row[y].1;
+                    for x in 0..w {
+                        let i = y * w + x;
+                        let fx = self.col[x].1;
+                        let fz = self.fz[i];
+                        let b = self.base[i] as usize;
+                        let k = cs[i];
+                        let (ku, kv) = (k * us[i], k * vs[i]);
+                        for (dz, wz) in [(0, 1.0 - fz), (plane, fz)] {
+                            for (dy, wy) in [(0, 1.0 - fy), (gw, fy)] {
+                                let j = b + dz + dy;
+                                let (w0, w1) = (wz * wy * (1.0 - fx), wz * wy * fx);
+                                ga[j] += w0 * ku;
+                                ga[j + 1] += w1 * ku;
+                                gb[j] += w0 * kv;
+                                gb[j + 1] += w1 * kv;
+                                gc[j] += w0 * k;
+                                gc[j + 1] += w1 * k;
+                            }
+                        }
+                    }
                 }
             }
             for gr in &mut self.grid {
@@ -1510,8 +1546,9 @@ mod tests {
             ..LiuParams::default()
         };
         let mut liu = Liu::new(params).unwrap();
+        // Every derivative, as the direct fit's equations read them all.
         liu.bank
-            .apply_images_into(&f, liu.mask, &mut liu.deriv)
+            .apply_images_into(&f, mask_for(3, MotionModel::Affine), &mut liu.deriv)
             .unwrap();
         for im in [&mut liu.conf, &mut liu.expansion, &mut liu.u2, &mut liu.v2] {
             im.resize(40, 32);

@@ -1,12 +1,13 @@
-//! Liu flow on Middlebury RubberWhale (frames 08-12, ground truth of frame 10). Needs the
-//! public data under `RCS_DATA`; skips with a message when it is absent.
+//! Liu flow on Middlebury RubberWhale (frames 08-12, ground truth of frame 10) with the
+//! default parameters (five frames). Needs the public data under `RCS_DATA`; skips with a
+//! message when it is absent.
 
 mod liu_common;
 
 use rcs_vision::eval::evaluate;
-use rcs_vision::liu::{LiuParams, estimate};
+use rcs_vision::liu::estimate;
 
-// About 3 s in the test profile: run with `cargo test -p rcs-vision --test liu_rubberwhale
+// About 1 s in the test profile: run with `cargo test -p rcs-vision --test liu_rubberwhale
 // -- --ignored --nocapture` (RCS_DATA set). LIU_SET=k=v,k=v overrides parameters.
 #[test]
 #[ignore]
@@ -14,20 +15,9 @@ fn rubberwhale_aae_at_full_density() -> anyhow::Result<()> {
     let Some((frames, gt)) = liu_common::rubberwhale() else {
         return Ok(());
     };
-    // The best setting measured: three frames (fewer occlusions in the window).
-    let mut params = LiuParams {
-        frames: 3,
-        ..LiuParams::default()
-    };
-    if let Ok(extra) = std::env::var("LIU_SET") {
-        for kv in extra.split(',').filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .ok_or_else(|| anyhow::anyhow!("bad LIU_SET"))?;
-            params.set(k, v)?;
-        }
-    }
+    let params = liu_common::params_from_env()?;
     let views: Vec<_> = frames.iter().map(|f| f.view()).collect();
+    // Frames 08-12: frame 10 is the third; a shorter window is centred on it.
     let t0 = std::time::Instant::now();
     let flow = estimate(&params, &views, 2)?;
     let e = evaluate(&flow, &gt)?;
