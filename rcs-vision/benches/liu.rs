@@ -1,8 +1,14 @@
 //! Liu flow speed, single thread: fields per second at 64x64 with a 5-frame window (the
-//! paper's real-time setting: one scale, no pyramid) and ms per field at 316x252 (the
-//! default, coarse-to-fine setting), plus Horn-Schunck and Lucas-Kanade at 316x252.
+//! paper's real-time setting: one scale, no pyramid, and the defaults) and ms per field
+//! at 316x252 (the default, coarse-to-fine setting, and one scale), plus Horn-Schunck and
+//! Lucas-Kanade at 316x252.
 //!
 //! `cargo bench -p rcs-vision --bench liu`
+//!
+//! On a loaded machine wall-clock times swing with the load: `LIU_BENCH_CPU=1 cargo bench
+//! -p rcs-vision --bench liu` first prints the thread's CPU time per field for each Liu
+//! setting (from `/proc/thread-self/stat`, Linux), which counts only the time this thread
+//! ran; compare it with a peer measured the same way (Python's `time.thread_time()`).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::Flow;
@@ -22,16 +28,78 @@ fn frames(w: usize, h: usize) -> Vec<Image<f32>> {
     (0..5).map(|k| seq.frame(k - 2)).collect()
 }
 
-fn bench(c: &mut Criterion) {
-    let small = frames(64, 64);
-    let sv: Vec<_> = small.iter().map(|f| f.view()).collect();
-    let mut flow = Flow::new(64, 64);
-    let paper = LiuParams {
+/// The paper's real-time setting: one scale, one pass.
+fn paper() -> LiuParams {
+    LiuParams {
         levels: 1,
         warps: 1,
         ..LiuParams::default()
-    };
-    let mut liu = Liu::new(paper.clone()).unwrap();
+    }
+}
+
+/// This thread's user + system CPU time, seconds (Linux; `None` elsewhere).
+fn thread_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the command name (which is in parentheses): utime is the 12th, stime
+    // the 13th; both in clock ticks (100 per second on Linux).
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+fn cpu_report() {
+    for (label, params, (w, h), calls) in [
+        ("liu 64x64 5 frames, one scale", paper(), (64, 64), 4000),
+        (
+            "liu 64x64 5 frames, default",
+            LiuParams::default(),
+            (64, 64),
+            1000,
+        ),
+        ("liu 316x252 5 frames, one scale", paper(), (316, 252), 100),
+        (
+            "liu 316x252 5 frames, default",
+            LiuParams::default(),
+            (316, 252),
+            40,
+        ),
+    ] {
+        let f = frames(w, h);
+        let views: Vec<_> = f.iter().map(|f| f.view()).collect();
+        let mut flow = Flow::new(w, h);
+        let Ok(mut liu) = Liu::new(params) else {
+            continue;
+        };
+        let _ = liu.compute_into(&views, 2, &mut flow);
+        let (Some(t0), w0) = (thread_cpu_seconds(), std::time::Instant::now()) else {
+            return;
+        };
+        for _ in 0..calls {
+            let _ = liu.compute_into(&views, 2, &mut flow);
+        }
+        let Some(t1) = thread_cpu_seconds() else {
+            return;
+        };
+        let cpu = (t1 - t0) / calls as f64;
+        let wall = w0.elapsed().as_secs_f64() / calls as f64;
+        println!(
+            "{label}: {:.1} us CPU per field ({:.0} fields/s), {:.1} us wall",
+            cpu * 1e6,
+            1.0 / cpu,
+            wall * 1e6
+        );
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    if std::env::var_os("LIU_BENCH_CPU").is_some() {
+        cpu_report();
+    }
+    let small = frames(64, 64);
+    let sv: Vec<_> = small.iter().map(|f| f.view()).collect();
+    let mut flow = Flow::new(64, 64);
+    let mut liu = Liu::new(paper()).unwrap();
     c.bench_function("liu 64x64 5 frames, one scale", |b| {
         b.iter(|| liu.compute_into(&sv, 2, &mut flow).unwrap())
     });
@@ -46,7 +114,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("liu 316x252 5 frames, default", |b| {
         b.iter(|| liu.compute_into(&bv, 2, &mut flow).unwrap())
     });
-    let mut liu = Liu::new(paper).unwrap();
+    let mut liu = Liu::new(paper()).unwrap();
     c.bench_function("liu 316x252 5 frames, one scale", |b| {
         b.iter(|| liu.compute_into(&bv, 2, &mut flow).unwrap())
     });

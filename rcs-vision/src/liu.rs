@@ -112,6 +112,9 @@ pub struct LiuParams {
     pub fill_sigma: f32,
     /// Recursive-filter iterations of the fill-in (1 to 5; more is closer to a Gaussian).
     pub fill_iterations: usize,
+    /// 3x3 median of the flow after every warp pass (before the next warp), as in Sun,
+    /// Roth and Black's "Secrets of optical flow".
+    pub pass_median: bool,
     /// Pixels with a lower confidence are marked invalid (0: 100% density).
     pub min_confidence: f32,
     /// Radius of the median post-filter (0: none).
@@ -126,19 +129,20 @@ impl Default for LiuParams {
             frames: 5,
             support: 5,
             sigma: 0.5,
-            sigma_t: 1.0,
+            sigma_t: 0.8,
             order: 3,
             model: MotionModel::TranslationExpansion,
             window_radius: 1,
             window_sigma: 1.0,
             levels: 2,
-            warps: 2,
+            warps: 3,
             subsample: 0,
             confidence_scale: 1.0,
             residual_scale: 0.1,
-            fill_scale: 5.0,
+            fill_scale: 4.0,
             fill_sigma: 10.0,
             fill_iterations: 3,
+            pass_median: true,
             min_confidence: 0.0,
             median_radius: 1,
             temporal_smoothing: 0.0,
@@ -148,7 +152,7 @@ impl Default for LiuParams {
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
 window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
-fill_sigma, fill_iterations, min_confidence, median_radius, \
+fill_sigma, fill_iterations, pass_median, min_confidence, median_radius, \
 temporal_smoothing";
 
 pub(crate) fn parse_value<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
@@ -295,6 +299,7 @@ impl LiuParams {
             "fill_scale" => self.fill_scale = parse_value("fill_scale", value)?,
             "fill_sigma" => self.fill_sigma = parse_value("fill_sigma", value)?,
             "fill_iterations" => self.fill_iterations = parse_value("fill_iterations", value)?,
+            "pass_median" => self.pass_median = parse_value("pass_median", value)?,
             "min_confidence" => self.min_confidence = parse_value("min_confidence", value)?,
             "median_radius" => self.median_radius = parse_value("median_radius", value)?,
             "temporal_smoothing" => {
@@ -939,6 +944,12 @@ impl Liu {
         } else {
             self.fill.apply(&mut self.u, &mut self.v, &self.conf);
         }
+        if self.params.pass_median {
+            median3_into(&self.u, &mut self.u2, &mut self.scratch);
+            median3_into(&self.v, &mut self.v2, &mut self.scratch);
+            std::mem::swap(&mut self.u, &mut self.u2);
+            std::mem::swap(&mut self.v, &mut self.v2);
+        }
         Ok(())
     }
 
@@ -1347,9 +1358,14 @@ impl GridFill {
             return;
         }
         let cs = &conf.as_slice()[..n];
-        for _ in 0..self.rounds {
-            for gr in &mut self.grid {
-                gr.fill(0.0);
+        for round in 0..self.rounds {
+            // The confidence does not change between rounds: its grid is splatted and
+            // blurred once.
+            let first = round == 0;
+            for (k, gr) in self.grid.iter_mut().enumerate() {
+                if first || k < 2 {
+                    gr.fill(0.0);
+                }
             }
             {
                 // Trilinear splat (the transpose of the slice below).
@@ -1373,15 +1389,19 @@ impl GridFill {
                                 ga[j + 1] += w1 * ku;
                                 gb[j] += w0 * kv;
                                 gb[j + 1] += w1 * kv;
-                                gc[j] += w0 * k;
-                                gc[j + 1] += w1 * k;
+                                if first {
+                                    gc[j] += w0 * k;
+                                    gc[j + 1] += w1 * k;
+                                }
                             }
                         }
                     }
                 }
             }
-            for gr in &mut self.grid {
-                blur_grid(gr, &mut self.tmp, self.gw, self.gh, self.gz);
+            for (k, gr) in self.grid.iter_mut().enumerate() {
+                if first || k < 2 {
+                    blur_grid(gr, &mut self.tmp, self.gw, self.gh, self.gz);
+                }
             }
             let (gw, plane) = (self.gw, self.gw * self.gh);
             let [ga, gb, gc] = &self.grid;
