@@ -1434,54 +1434,39 @@ impl GridFill {
 }
 
 /// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid along its three axes (zero
-/// outside), with `tmp` of the same size.
-fn blur_grid(g: &mut [f32], tmp: &mut [f32], gw: usize, gh: usize, gz: usize) {
+/// outside), with `tmp` of the same size (the two are swapped). Each axis is one
+/// contiguous pass over the whole grid: the grid's margin cells (first and last along
+/// every axis) are zero before the pass along their axis, so the wrap-around between rows
+/// and planes adds nothing.
+fn blur_grid(g: &mut Vec<f32>, tmp: &mut Vec<f32>, gw: usize, gh: usize, gz: usize) {
     let cells = gw * gh * gz;
-    let (g, tmp) = (&mut g[..cells], &mut tmp[..cells]);
-    // x: rows of gw cells.
-    for (src, dst) in g.chunks_exact(gw).zip(tmp.chunks_exact_mut(gw)) {
-        dst[0] = 0.5 * src[0] + 0.25 * src.get(1).copied().unwrap_or(0.0);
-        for x in 1..gw - 1 {
-            dst[x] = 0.25 * (src[x - 1] + src[x + 1]) + 0.5 * src[x];
-        }
-        if gw > 1 {
-            dst[gw - 1] = 0.5 * src[gw - 1] + 0.25 * src[gw - 2];
-        }
-    }
-    // y and z: strided by gw and gw * gh; contiguous rows of gw cells, vectorized.
-    axis_blur(tmp, g, gw, gh, gz, gw);
-    axis_blur(g, tmp, gw, gh, gz, gw * gh);
-    g.copy_from_slice(tmp);
+    axis_pass(&g[..cells], &mut tmp[..cells], 1);
+    axis_pass(&tmp[..cells], &mut g[..cells], gw);
+    axis_pass(&g[..cells], &mut tmp[..cells], gw * gh);
+    std::mem::swap(g, tmp);
 }
 
-/// `dst = [1, 2, 1] / 4` along the axis of stride `stride` (`gw` for y, `gw gh` for z).
-fn axis_blur(src: &[f32], dst: &mut [f32], gw: usize, gh: usize, gz: usize, stride: usize) {
-    let len = if stride == gw { gh } else { gz };
-    let cells = gw * gh * gz;
-    let outer = cells / (stride * len);
-    for o in 0..outer {
-        for s in (0..stride).step_by(gw) {
-            for k in 0..len {
-                let at = o * stride * len + k * stride + s;
-                let d = &mut dst[at..at + gw];
-                let c = &src[at..at + gw];
-                for x in 0..gw {
-                    d[x] = 0.5 * c[x];
-                }
-                if k > 0 {
-                    let p = &src[at - stride..at - stride + gw];
-                    for x in 0..gw {
-                        d[x] += 0.25 * p[x];
-                    }
-                }
-                if k + 1 < len {
-                    let q = &src[at + stride..at + stride + gw];
-                    for x in 0..gw {
-                        d[x] += 0.25 * q[x];
-                    }
-                }
-            }
+/// `dst[i] = src[i] / 2 + (src[i - s] + src[i + s]) / 4`, zero outside.
+fn axis_pass(src: &[f32], dst: &mut [f32], s: usize) {
+    let n = src.len();
+    if n <= 2 * s {
+        for i in 0..n {
+            let prev = if i >= s { src[i - s] } else { 0.0 };
+            let next = if i + s < n { src[i + s] } else { 0.0 };
+            dst[i] = 0.5 * src[i] + 0.25 * (prev + next);
         }
+        return;
+    }
+    for i in 0..s {
+        dst[i] = 0.5 * src[i] + 0.25 * src[i + s];
+    }
+    let m = n - 2 * s;
+    let (mid, behind, ahead) = (&src[s..s + m], &src[..m], &src[2 * s..2 * s + m]);
+    for (((d, &c), &p), &q) in dst[s..s + m].iter_mut().zip(mid).zip(behind).zip(ahead) {
+        *d = 0.5 * c + 0.25 * (p + q);
+    }
+    for i in n - s..n {
+        dst[i] = 0.5 * src[i] + 0.25 * src[i - s];
     }
 }
 
