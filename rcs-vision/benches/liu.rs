@@ -9,6 +9,7 @@
 //! -p rcs-vision --bench liu` first prints the thread's CPU time per field for each Liu
 //! setting (from `/proc/thread-self/stat`, Linux), which counts only the time this thread
 //! ran; compare it with a peer measured the same way (Python's `time.thread_time()`).
+//! `LIU_SET=k=v,k=v` changes the parameters of those CPU-time figures.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::Flow;
@@ -65,6 +66,13 @@ fn cpu_report() {
             40,
         ),
     ] {
+        let mut params = params;
+        // LIU_SET=k=v,k=v changes every setting (to see what a stage costs).
+        for kv in std::env::var("LIU_SET").unwrap_or_default().split(',') {
+            if let Some((k, v)) = kv.split_once('=') {
+                params.set(k, v).unwrap();
+            }
+        }
         let f = frames(w, h);
         let views: Vec<_> = f.iter().map(|f| f.view()).collect();
         let mut flow = Flow::new(w, h);
