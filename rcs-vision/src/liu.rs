@@ -30,9 +30,22 @@
 //!
 //! Optional spatial subsampling (`subsample` 2x reductions, as the paper's 64x64 frames
 //! were), a coarse-to-fine pyramid with warping for motions above a pixel (`levels`,
-//! `warps`), confidence-weighted blending with the 3x3 median at every level (so every
-//! pixel gets a flow: 100% density), a median post-filter, and temporal smoothing of the
-//! output stream. Pixels are marked invalid only when `min_confidence > 0`.
+//! `warps`), after every pass a confidence-weighted, edge-aware fill-in (a normalized
+//! convolution on a bilateral grid over position and intensity, `fill_*`: every pixel
+//! gets a flow, 100% density) and a 3x3 median of the flow (`pass_median`), a median
+//! post-filter, and temporal smoothing of the output stream. Pixels are marked invalid
+//! only when `min_confidence > 0`.
+//!
+//! # Speed
+//!
+//! Every 1-D pass of the Hermite bank and of the window moments runs over contiguous
+//! rows and is folded for (anti)symmetric kernels; the temporal pass comes first, so each
+//! frame's samples are combined once per temporal order and no spatial pass is repeated
+//! per frame. The per-pixel fit is a closed-form 3x3 solve in `f32` on the
+//! diagonally scaled normal equations (tested against the direct `f64` fit kept as the
+//! reference, which also serves the affine model). The fill-in costs a fixed amount per pixel whatever its scale; on small
+//! images (64x64) it is the largest stage, and `fill_iterations = 1` or `fill_scale = 0`
+//! (a blend with the 3x3 median) trade accuracy for speed.
 //!
 //! # Use
 //!
@@ -74,7 +87,8 @@ pub enum MotionModel {
 
 /// Parameters of [`Liu`]. `Default` is the paper's real-time setting (five frames,
 /// 5x5x5 filters, derivatives to third order, translation plus expansion, 100% density)
-/// with a coarse-to-fine front end for motions above one pixel.
+/// with a coarse-to-fine front end for motions above one pixel (two levels, three warp
+/// passes each).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LiuParams {
@@ -1256,17 +1270,7 @@ struct GridFill {
     scale: f32,
     range: f32,
     rounds: usize,
-    /// Grid size with the 1-cell zero margins.
-    gw: usize,
-    gh: usize,
-    gz: usize,
-    /// Per pixel: the base cell of its trilinear splat and slice, and its intensity
-    /// fraction.
-    base: Vec<u32>,
-    fz: Vec<f32>,
-    /// Per column and row: the slice's base cell offset and fraction.
-    col: Vec<(u32, f32)>,
-    row: Vec<(u32, f32)>,
+    layout: GridLayout,
     /// Planar grids: confidence-weighted u, v and the confidence; blur scratch.
     grid: [Vec<f32>; 3],
     tmp: Vec<f32>,
@@ -1281,13 +1285,7 @@ impl GridFill {
             scale: scale.max(1.0),
             range,
             rounds,
-            gw: 0,
-            gh: 0,
-            gz: 0,
-            base: Vec::new(),
-            fz: Vec::new(),
-            col: Vec::new(),
-            row: Vec::new(),
+            layout: GridLayout::default(),
             grid: [Vec::new(), Vec::new(), Vec::new()],
             tmp: Vec::new(),
         }
@@ -1313,10 +1311,10 @@ impl GridFill {
         let inv_r = 1.0 / range;
         // Cells 1..=n hold data; 0 and n + 1 are zero margins for the blur and slice.
         let cells = |extent: f32| (extent.max(0.0).ceil() as usize) + 3;
-        self.gw = cells((w.max(1) - 1) as f32 * inv_s);
-        self.gh = cells((h.max(1) - 1) as f32 * inv_s);
-        self.gz = cells((hi - lo) * inv_r).min(MAX_GRID_Z);
-        let (gw, gh) = (self.gw, self.gh);
+        self.layout.gw = cells((w.max(1) - 1) as f32 * inv_s);
+        self.layout.gh = cells((h.max(1) - 1) as f32 * inv_s);
+        self.layout.gz = cells((hi - lo) * inv_r).min(MAX_GRID_Z);
+        let (gw, gh) = (self.layout.gw, self.layout.gh);
         let axis = |n: usize, out: &mut Vec<(u32, f32)>| {
             out.clear();
             out.extend((0..n).map(|i| {
@@ -1325,24 +1323,24 @@ impl GridFill {
                 (p0 as u32, p - p0)
             }));
         };
-        axis(w, &mut self.col);
-        axis(h, &mut self.row);
+        axis(w, &mut self.layout.col);
+        axis(h, &mut self.layout.row);
         let n = w * h;
-        self.base.resize(n, 0);
-        self.fz.resize(n, 0.0);
-        let zmax = (self.gz - 2) as f32;
+        self.layout.base.resize(n, 0);
+        self.layout.fz.resize(n, 0.0);
+        let zmax = (self.layout.gz - 2) as f32;
         for y in 0..h {
-            let ry = self.row[y].0;
+            let ry = self.layout.row[y].0;
             for x in 0..w {
                 let i = y * w + x;
-                let cx = self.col[x].0;
+                let cx = self.layout.col[x].0;
                 let z = ((g[i] - lo) * inv_r + 1.0).clamp(1.0, zmax);
                 let z0 = z.floor();
-                self.base[i] = ((z0 as usize * gh + ry as usize) * gw + cx as usize) as u32;
-                self.fz[i] = z - z0;
+                self.layout.base[i] = ((z0 as usize * gh + ry as usize) * gw + cx as usize) as u32;
+                self.layout.fz[i] = z - z0;
             }
         }
-        let cells = self.gw * self.gh * self.gz;
+        let cells = self.layout.gw * self.layout.gh * self.layout.gz;
         for gr in &mut self.grid {
             gr.resize(cells, 0.0);
         }
@@ -1354,7 +1352,7 @@ impl GridFill {
     fn apply(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
         let (w, h) = u.size();
         let n = w * h;
-        if self.base.len() != n {
+        if self.layout.base.len() != n {
             return;
         }
         let cs = &conf.as_slice()[..n];
@@ -1369,30 +1367,21 @@ impl GridFill {
             }
             {
                 // Trilinear splat (the transpose of the slice below).
-                let (gw, plane) = (self.gw, self.gw * self.gh);
                 let [ga, gb, gc] = &mut self.grid;
                 let (us, vs) = (&u.as_slice()[..n], &v.as_slice()[..n]);
                 for y in 0..h {
-                    let fy = self.row[y].1;
                     for x in 0..w {
                         let i = y * w + x;
-                        let fx = self.col[x].1;
-                        let fz = self.fz[i];
-                        let b = self.base[i] as usize;
                         let k = cs[i];
                         let (ku, kv) = (k * us[i], k * vs[i]);
-                        for (dz, wz) in [(0, 1.0 - fz), (plane, fz)] {
-                            for (dy, wy) in [(0, 1.0 - fy), (gw, fy)] {
-                                let j = b + dz + dy;
-                                let (w0, w1) = (wz * wy * (1.0 - fx), wz * wy * fx);
-                                ga[j] += w0 * ku;
-                                ga[j + 1] += w1 * ku;
-                                gb[j] += w0 * kv;
-                                gb[j + 1] += w1 * kv;
-                                if first {
-                                    gc[j] += w0 * k;
-                                    gc[j + 1] += w1 * k;
-                                }
+                        for (j, w0, w1) in corners(&self.layout, x, y, i) {
+                            ga[j] += w0 * ku;
+                            ga[j + 1] += w1 * ku;
+                            gb[j] += w0 * kv;
+                            gb[j + 1] += w1 * kv;
+                            if first {
+                                gc[j] += w0 * k;
+                                gc[j + 1] += w1 * k;
                             }
                         }
                     }
@@ -1400,27 +1389,24 @@ impl GridFill {
             }
             for (k, gr) in self.grid.iter_mut().enumerate() {
                 if first || k < 2 {
-                    blur_grid(gr, &mut self.tmp, self.gw, self.gh, self.gz);
+                    blur_grid(
+                        gr,
+                        &mut self.tmp,
+                        self.layout.gw,
+                        self.layout.gh,
+                        self.layout.gz,
+                    );
                 }
             }
-            let (gw, plane) = (self.gw, self.gw * self.gh);
             let [ga, gb, gc] = &self.grid;
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
             for y in 0..h {
-                let fy = self.row[y].1;
                 for x in 0..w {
                     let i = y * w + x;
-                    let fx = self.col[x].1;
-                    let fz = self.fz[i];
-                    let b = self.base[i] as usize;
                     let mut acc = [0.0f32; 3];
-                    for (dz, wz) in [(0, 1.0 - fz), (plane, fz)] {
-                        for (dy, wy) in [(0, 1.0 - fy), (gw, fy)] {
-                            let j = b + dz + dy;
-                            let (w0, w1) = (wz * wy * (1.0 - fx), wz * wy * fx);
-                            for (a, gr) in acc.iter_mut().zip([ga, gb, gc]) {
-                                *a += w0 * gr[j] + w1 * gr[j + 1];
-                            }
+                    for (j, w0, w1) in corners(&self.layout, x, y, i) {
+                        for (a, gr) in acc.iter_mut().zip([ga, gb, gc]) {
+                            *a += w0 * gr[j] + w1 * gr[j + 1];
                         }
                     }
                     let k = cs[i];
@@ -1431,6 +1417,40 @@ impl GridFill {
             }
         }
     }
+}
+
+/// Where the pixels of one image fall in the bilateral grid.
+#[derive(Clone, Debug, Default)]
+struct GridLayout {
+    /// Grid size with the 1-cell zero margins.
+    gw: usize,
+    gh: usize,
+    gz: usize,
+    /// Per pixel: the base cell of its trilinear splat and slice, and its intensity
+    /// fraction.
+    base: Vec<u32>,
+    fz: Vec<f32>,
+    /// Per column and row: the base cell offset and fraction.
+    col: Vec<(u32, f32)>,
+    row: Vec<(u32, f32)>,
+}
+
+/// The trilinear footprint of pixel `i` at (x, y): four (cell, weight, weight of the
+/// next cell along x) triples.
+#[inline(always)]
+fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 4] {
+    let (gw, plane) = (l.gw, l.gw * l.gh);
+    let (fx, fy, fz) = (l.col[x].1, l.row[y].1, l.fz[i]);
+    let b = l.base[i] as usize;
+    let mut out = [(0, 0.0, 0.0); 4];
+    let mut k = 0;
+    for (dz, wz) in [(0, 1.0 - fz), (plane, fz)] {
+        for (dy, wy) in [(0, 1.0 - fy), (gw, fy)] {
+            out[k] = (b + dz + dy, wz * wy * (1.0 - fx), wz * wy * fx);
+            k += 1;
+        }
+    }
+    out
 }
 
 /// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid along its three axes (zero
