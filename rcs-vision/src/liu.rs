@@ -1272,8 +1272,11 @@ struct GridFill {
     rounds: usize,
     layout: GridLayout,
     /// Planar grids: confidence-weighted u, v and the confidence; blur scratch.
-    grid: [Vec<f32>; 3],
-    tmp: Vec<f32>,
+    /// Interleaved (u, v) per cell: a trilinear corner pair is four contiguous floats.
+    uv: Vec<[f32; 2]>,
+    uv_tmp: Vec<[f32; 2]>,
+    c: Vec<f32>,
+    c_tmp: Vec<f32>,
 }
 
 /// Most intensity cells of the grid (the range scale grows for images of wider range).
@@ -1286,8 +1289,10 @@ impl GridFill {
             range,
             rounds,
             layout: GridLayout::default(),
-            grid: [Vec::new(), Vec::new(), Vec::new()],
-            tmp: Vec::new(),
+            uv: Vec::new(),
+            uv_tmp: Vec::new(),
+            c: Vec::new(),
+            c_tmp: Vec::new(),
         }
     }
 
@@ -1341,10 +1346,10 @@ impl GridFill {
             }
         }
         let cells = self.layout.gw * self.layout.gh * self.layout.gz;
-        for gr in &mut self.grid {
-            gr.resize(cells, 0.0);
-        }
-        self.tmp.resize(cells, 0.0);
+        self.uv.resize(cells, [0.0; 2]);
+        self.uv_tmp.resize(cells, [0.0; 2]);
+        self.c.resize(cells, 0.0);
+        self.c_tmp.resize(cells, 0.0);
     }
 
     /// Blends `u`, `v` (the size of the prepared guide) with their confidence-weighted,
@@ -1360,14 +1365,13 @@ impl GridFill {
             // The confidence does not change between rounds: its grid is splatted and
             // blurred once.
             let first = round == 0;
-            for (k, gr) in self.grid.iter_mut().enumerate() {
-                if first || k < 2 {
-                    gr.fill(0.0);
-                }
+            self.uv.fill([0.0; 2]);
+            if first {
+                self.c.fill(0.0);
             }
             {
                 // Trilinear splat (the transpose of the slice below).
-                let [ga, gb, gc] = &mut self.grid;
+                let (guv, gc) = (&mut self.uv, &mut self.c);
                 let (us, vs) = (&u.as_slice()[..n], &v.as_slice()[..n]);
                 for y in 0..h {
                     for x in 0..w {
@@ -1375,10 +1379,11 @@ impl GridFill {
                         let k = cs[i];
                         let (ku, kv) = (k * us[i], k * vs[i]);
                         for (j, w0, w1) in corners(&self.layout, x, y, i) {
-                            ga[j] += w0 * ku;
-                            ga[j + 1] += w1 * ku;
-                            gb[j] += w0 * kv;
-                            gb[j + 1] += w1 * kv;
+                            let (p, q) = (&mut guv[j..j + 2], [w0, w1]);
+                            for (cell, wt) in p.iter_mut().zip(q) {
+                                cell[0] += wt * ku;
+                                cell[1] += wt * kv;
+                            }
                             if first {
                                 gc[j] += w0 * k;
                                 gc[j + 1] += w1 * k;
@@ -1387,27 +1392,27 @@ impl GridFill {
                     }
                 }
             }
-            for (k, gr) in self.grid.iter_mut().enumerate() {
-                if first || k < 2 {
-                    blur_grid(
-                        gr,
-                        &mut self.tmp,
-                        self.layout.gw,
-                        self.layout.gh,
-                        self.layout.gz,
-                    );
-                }
+            let (gw, gh, gz) = (self.layout.gw, self.layout.gh, self.layout.gz);
+            blur_grid(
+                self.uv.as_flattened_mut(),
+                self.uv_tmp.as_flattened_mut(),
+                2,
+                [gw, gh, gz],
+            );
+            if first {
+                blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
             }
-            let [ga, gb, gc] = &self.grid;
+            let (guv, gc) = (&self.uv, &self.c);
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
             for y in 0..h {
                 for x in 0..w {
                     let i = y * w + x;
                     let mut acc = [0.0f32; 3];
                     for (j, w0, w1) in corners(&self.layout, x, y, i) {
-                        for (a, gr) in acc.iter_mut().zip([ga, gb, gc]) {
-                            *a += w0 * gr[j] + w1 * gr[j + 1];
-                        }
+                        let (p, q) = (guv[j], guv[j + 1]);
+                        acc[0] += w0 * p[0] + w1 * q[0];
+                        acc[1] += w0 * p[1] + w1 * q[1];
+                        acc[2] += w0 * gc[j] + w1 * gc[j + 1];
                     }
                     let k = cs[i];
                     let inv = (1.0 - k) / (acc[2] + 1e-6);
@@ -1453,17 +1458,18 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
     out
 }
 
-/// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid along its three axes (zero
-/// outside), with `tmp` of the same size (the two are swapped). Each axis is one
-/// contiguous pass over the whole grid: the grid's margin cells (first and last along
-/// every axis) are zero before the pass along their axis, so the wrap-around between rows
-/// and planes adds nothing.
-fn blur_grid(g: &mut Vec<f32>, tmp: &mut Vec<f32>, gw: usize, gh: usize, gz: usize) {
-    let cells = gw * gh * gz;
-    axis_pass(&g[..cells], &mut tmp[..cells], 1);
-    axis_pass(&tmp[..cells], &mut g[..cells], gw);
-    axis_pass(&g[..cells], &mut tmp[..cells], gw * gh);
-    std::mem::swap(g, tmp);
+/// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid of `lanes` interleaved
+/// values per cell along its three axes (zero outside), in place, with `tmp` of the same
+/// size. Each axis is one contiguous pass over the whole grid: the grid's margin cells
+/// (first and last along every axis) are zero before the pass along their axis, so the
+/// wrap-around between rows and planes adds nothing.
+fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
+    let len = gw * gh * gz * lanes;
+    let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
+    axis_pass(g, tmp, lanes);
+    axis_pass(tmp, g, gw * lanes);
+    axis_pass(g, tmp, gw * gh * lanes);
+    g.copy_from_slice(tmp);
 }
 
 /// `dst[i] = src[i] / 2 + (src[i - s] + src[i + s]) / 4`, zero outside.
