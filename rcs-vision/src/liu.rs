@@ -563,47 +563,114 @@ fn products<const ORDER: u8>(
     let (dxxt, dyyt) = (s3(DXXT), s3(DYYT));
     let s2c = sigma * sigma;
     let (sx, st) = (sigma, sigma_t);
-    for i in 0..n {
-        let mut acc = [0.0f32; 10];
-        let mut add = |a: f32, b: f32, c: f32, e: f32| {
-            acc[0] += a * a;
-            acc[1] += a * b;
-            acc[2] += b * b;
-            acc[3] += a * c;
-            acc[4] += b * c;
-            acc[5] += c * c;
-            acc[6] += a * e;
-            acc[7] += b * e;
-            acc[8] += c * e;
-            acc[9] += e * e;
-        };
-        if ORDER == 1 {
-            add(dx[i], dy[i], 0.0, dt[i]);
-        } else {
-            add(dx[i], dy[i], s2c * (dxx[i] + dyy[i]), dt[i]);
-            let (t1, t2, t3) = if ORDER >= 3 {
-                (
-                    s2c * (dxxx[i] + dxyy[i]),
-                    s2c * (dxxy[i] + dyyy[i]),
-                    s2c * (dxxt[i] + dyyt[i]),
-                )
-            } else {
-                (0.0, 0.0, 0.0)
-            };
-            add(sx * dxx[i], sx * dxy[i], sx * (t1 + dx[i]), sx * dxt[i]);
-            add(sx * dxy[i], sx * dyy[i], sx * (t2 + dy[i]), sx * dyt[i]);
-            add(st * dxt[i], st * dyt[i], st * t3, st * dtt[i]);
+    // Block by block (in L1), one equation at a time: its (a, b, c, d) terms into four
+    // short buffers, then the ten products accumulated, each loop a plain vectorizable
+    // pass over contiguous floats.
+    const B: usize = 256;
+    let mut t = [[0.0f32; B]; 4];
+    let mut start = 0;
+    while start < n {
+        let m = B.min(n - start);
+        let r = start..start + m;
+        let equations = if ORDER == 1 { 1 } else { 4 };
+        for e in 0..equations {
+            let [ta, tb, tc, td] = &mut t;
+            let (ta, tb, tc, td) = (&mut ta[..m], &mut tb[..m], &mut tc[..m], &mut td[..m]);
+            fn z<'a>(k: &'a [f32], r: &std::ops::Range<usize>) -> &'a [f32] {
+                &k[r.clone()]
+            }
+            match e {
+                0 => {
+                    ta.copy_from_slice(z(dx, &r));
+                    tb.copy_from_slice(z(dy, &r));
+                    td.copy_from_slice(z(dt, &r));
+                    if ORDER == 1 {
+                        tc.fill(0.0);
+                    } else {
+                        for ((c, &p), &q) in tc.iter_mut().zip(z(dxx, &r)).zip(z(dyy, &r)) {
+                            *c = s2c * (p + q);
+                        }
+                    }
+                }
+                1 | 2 => {
+                    // alpha = x: (D_xx, D_xy, D_x + s2 (D_xxx + D_xyy), D_xt); alpha = y:
+                    // (D_xy, D_yy, D_y + s2 (D_xxy + D_yyy), D_yt); both times sigma.
+                    let (pa, pb, p1, p2, first, pd) = if e == 1 {
+                        (
+                            z(dxx, &r),
+                            z(dxy, &r),
+                            z(dxxx, &r),
+                            z(dxyy, &r),
+                            z(dx, &r),
+                            z(dxt, &r),
+                        )
+                    } else {
+                        (
+                            z(dxy, &r),
+                            z(dyy, &r),
+                            z(dxxy, &r),
+                            z(dyyy, &r),
+                            z(dy, &r),
+                            z(dyt, &r),
+                        )
+                    };
+                    let third = if ORDER >= 3 { s2c } else { 0.0 };
+                    for j in 0..m {
+                        ta[j] = sx * pa[j];
+                        tb[j] = sx * pb[j];
+                        tc[j] = sx * (third * (p1[j] + p2[j]) + first[j]);
+                        td[j] = sx * pd[j];
+                    }
+                }
+                _ => {
+                    let (pa, pb, p1, p2, pd) =
+                        (z(dxt, &r), z(dyt, &r), z(dxxt, &r), z(dyyt, &r), z(dtt, &r));
+                    let third = if ORDER >= 3 { s2c } else { 0.0 };
+                    for j in 0..m {
+                        ta[j] = st * pa[j];
+                        tb[j] = st * pb[j];
+                        tc[j] = st * third * (p1[j] + p2[j]);
+                        td[j] = st * pd[j];
+                    }
+                }
+            }
+            let outs = [
+                &mut paa[r.clone()],
+                &mut pab[r.clone()],
+                &mut pbb[r.clone()],
+                &mut pac[r.clone()],
+                &mut pbc[r.clone()],
+                &mut pcc[r.clone()],
+                &mut pad[r.clone()],
+                &mut pbd[r.clone()],
+                &mut pcd[r.clone()],
+                &mut pdd[r.clone()],
+            ];
+            let pairs: [(&[f32], &[f32]); 10] = [
+                (ta, ta),
+                (ta, tb),
+                (tb, tb),
+                (ta, tc),
+                (tb, tc),
+                (tc, tc),
+                (ta, td),
+                (tb, td),
+                (tc, td),
+                (td, td),
+            ];
+            for (o, (p, q)) in outs.into_iter().zip(pairs) {
+                if e == 0 {
+                    for ((o, &p), &q) in o.iter_mut().zip(p).zip(q) {
+                        *o = p * q;
+                    }
+                } else {
+                    for ((o, &p), &q) in o.iter_mut().zip(p).zip(q) {
+                        *o += p * q;
+                    }
+                }
+            }
         }
-        paa[i] = acc[0];
-        pab[i] = acc[1];
-        pbb[i] = acc[2];
-        pac[i] = acc[3];
-        pbc[i] = acc[4];
-        pcc[i] = acc[5];
-        pad[i] = acc[6];
-        pbd[i] = acc[7];
-        pcd[i] = acc[8];
-        pdd[i] = acc[9];
+        start += m;
     }
 }
 
