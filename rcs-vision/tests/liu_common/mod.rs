@@ -20,48 +20,94 @@ pub fn data_dir() -> Option<PathBuf> {
     }
 }
 
-/// A PNG as luma f32 (0..=255).
-pub fn load_luma(path: &std::path::Path) -> anyhow::Result<Image<f32>> {
-    let img = image::open(path)?.to_luma32f();
-    let (w, h) = img.dimensions();
-    Ok(Image::from_vec(
-        w as usize,
-        h as usize,
-        img.into_raw().into_iter().map(|p| p * 255.0).collect(),
-    )?)
-}
-
-/// A Middlebury `.flo` file; unknown pixels (|value| >= 1e9) are invalid.
-pub fn read_flo(path: &std::path::Path) -> anyhow::Result<Flow> {
-    let bytes = std::fs::read(path)?;
-    anyhow::ensure!(bytes.len() >= 12, "short .flo");
-    let f32_at =
-        |i: usize| f32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
-    let i32_at =
-        |i: usize| i32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
-    anyhow::ensure!((f32_at(0) - 202021.25).abs() < 1e-3, "bad .flo tag");
-    let (w, h) = (i32_at(4) as usize, i32_at(8) as usize);
-    anyhow::ensure!(bytes.len() >= 12 + 8 * w * h, "truncated .flo");
-    let mut flow = Flow::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            let o = 12 + 8 * (y * w + x);
-            let (u, v) = (f32_at(o), f32_at(o + 4));
-            if u.abs() < 1e9 && v.abs() < 1e9 && u.is_finite() && v.is_finite() {
-                flow.set(x, y, u, v);
-            }
-        }
-    }
-    Ok(flow)
-}
-
-/// RubberWhale frames 08-12 and the ground truth of frame 10.
+/// RubberWhale frames 08-12 (grey, as `rcs flow` loads them) and the ground truth of
+/// frame 10.
 pub fn rubberwhale() -> Option<(Vec<Image<f32>>, Flow)> {
     let dir = data_dir()?.join("middlebury/RubberWhale");
     let frames = (8..=12)
-        .map(|k| load_luma(&dir.join(format!("frame{k:02}.png"))))
-        .collect::<anyhow::Result<Vec<_>>>()
+        .map(|k| rcs_vision::io::load_gray_f32(dir.join(format!("frame{k:02}.png"))))
+        .collect::<Result<Vec<_>, _>>()
         .ok()?;
-    let gt = read_flo(&dir.join("flow10.flo")).ok()?;
+    let gt = rcs_vision::flo::read_flo(dir.join("flow10.flo")).ok()?;
     Some((frames, gt))
+}
+
+/// Keys cubic interpolation (a = -0.5) of `img` at (x, y), replicated borders.
+fn sample_cubic(img: &Image<f32>, x: f64, y: f64) -> f32 {
+    let (w, h) = img.size();
+    let k = |t: f64| {
+        let t = t.abs();
+        if t < 1.0 {
+            (1.5 * t - 2.5) * t * t + 1.0
+        } else if t < 2.0 {
+            ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0
+        } else {
+            0.0
+        }
+    };
+    let (x0, y0) = (x.floor(), y.floor());
+    let mut acc = 0.0;
+    for j in -1..=2 {
+        let yy = (y0 as isize + j).clamp(0, h as isize - 1) as usize;
+        let wy = k(y - (y0 + j as f64));
+        for i in -1..=2 {
+            let xx = (x0 as isize + i).clamp(0, w as isize - 1) as usize;
+            acc += wy * k(x - (x0 + i as f64)) * f64::from(img.get(xx, yy));
+        }
+    }
+    acc as f32
+}
+
+/// `n` frames (odd) of `img` moved by `next_from_prev` per frame, the middle one being
+/// `img` itself, and the exact flow of the middle frame.
+pub fn warped_sequence(
+    img: &Image<f32>,
+    next_from_prev: rcs_vision::synthetic::Affine2,
+    n: usize,
+) -> (Vec<Image<f32>>, Flow) {
+    let (w, h) = img.size();
+    let c = (n / 2) as i64;
+    let frames = (0..n as i64)
+        .map(|k| {
+            // frame_k(p) = img(M^-(k - c) p).
+            let back = next_from_prev.power(-(k - c)).unwrap_or(next_from_prev);
+            Image::from_fn(w, h, |x, y| {
+                let (sx, sy) = back.apply(x as f64, y as f64);
+                sample_cubic(img, sx, sy)
+            })
+        })
+        .collect();
+    let flow = Flow::from_fn(w, h, |x, y| {
+        let (nx, ny) = next_from_prev.apply(x as f64, y as f64);
+        ((nx - x as f64) as f32, (ny - y as f64) as f32)
+    });
+    (frames, flow)
+}
+
+/// AAE in degrees over the pixels at least `margin` from the border.
+pub fn interior_aae(est: &Flow, truth: &Flow, margin: usize) -> f64 {
+    let (w, h) = truth.size();
+    let mut t = truth.clone();
+    for y in 0..h {
+        for x in 0..w {
+            if x < margin || y < margin || x + margin >= w || y + margin >= h {
+                t.set_invalid(x, y);
+            }
+        }
+    }
+    rcs_vision::eval::evaluate(est, &t).map_or(f64::NAN, |e| e.aae_deg)
+}
+
+/// Parameters from the defaults and `LIU_SET=k=v,k=v`.
+pub fn params_from_env() -> anyhow::Result<rcs_vision::liu::LiuParams> {
+    let mut params = rcs_vision::liu::LiuParams::default();
+    if let Ok(extra) = std::env::var("LIU_SET") {
+        for kv in extra.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv
+                .split_once('=')
+                .ok_or_else(|| anyhow::anyhow!("bad LIU_SET entry {kv}"))?;
+            params.set(k, v)?;
+        }
+    }
+    Ok(params)
 }
