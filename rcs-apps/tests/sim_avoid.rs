@@ -1,12 +1,18 @@
 //! The avoidance logic on hand-made divergence fields.
 
 use rcs_apps::indoor::{
-    AvoidMode, AvoidParams, Avoider, DivergenceObservation, HazardMaps, middle_row_into,
+    AvoidMode, AvoidParams, Avoider, DivergenceObservation, HazardMaps, OdometryReading,
+    middle_row_into,
 };
 use rcs_vision::image::Image;
 
 const W: usize = 64;
 const H: usize = 32;
+
+/// Odometry at heading `yaw`, the wheels turning at cruise speed (no stall).
+fn odo(yaw: f64) -> OdometryReading {
+    OdometryReading::new(yaw, params().cruise_speed_m_s)
+}
 
 fn params() -> AvoidParams {
     AvoidParams::default()
@@ -104,14 +110,14 @@ fn imminent_collision_stops_turns_away_and_resumes() {
             pan_rad: 0.0,
         }
     }
-    let c = a.update(0.0, 0.0, Some(&obs(&clear))).unwrap();
+    let c = a.update(0.0, odo(0.0), Some(&obs(&clear))).unwrap();
     assert_eq!(c.mode, AvoidMode::Wander);
     // Speeds up gently from standing (speed_ramp_m_s2).
     assert!(
         c.speed_m_s >= 0.0 && c.speed_m_s <= p.cruise_speed_m_s,
         "{c:?}"
     );
-    let c = a.update(dt, 0.0, Some(&obs(&wall))).unwrap();
+    let c = a.update(dt, odo(0.0), Some(&obs(&wall))).unwrap();
     assert_eq!(c.mode, AvoidMode::Stop);
     assert_eq!(c.speed_m_s, 0.0);
     // Integrate the turn with the commanded rates.
@@ -119,7 +125,7 @@ fn imminent_collision_stops_turns_away_and_resumes() {
     let mut modes = vec![];
     while t < 10.0 {
         t += dt;
-        let c = a.update(t, yaw, None).unwrap();
+        let c = a.update(t, odo(yaw), None).unwrap();
         if modes.last() != Some(&c.mode) {
             modes.push(c.mode);
         }
@@ -140,10 +146,10 @@ fn imminent_collision_stops_turns_away_and_resumes() {
     );
     assert_eq!(a.stops(), 1);
     // Data during the settle time is ignored; afterwards clear data resumes wandering.
-    let c = a.update(t + 0.1, yaw, Some(&obs(&wall))).unwrap();
+    let c = a.update(t + 0.1, odo(yaw), Some(&obs(&wall))).unwrap();
     assert_eq!(c.mode, AvoidMode::Settle);
     let c = a
-        .update(t + p.settle_time_s + 0.1, yaw, Some(&obs(&clear)))
+        .update(t + p.settle_time_s + 0.1, odo(yaw), Some(&obs(&clear)))
         .unwrap();
     assert_eq!(c.mode, AvoidMode::Wander);
     assert!(
@@ -161,12 +167,12 @@ fn boxed_in_turns_right_round() {
         field: everywhere.view(),
         pan_rad: 0.0,
     };
-    let c = a.update(0.0, 0.0, Some(&obs)).unwrap();
+    let c = a.update(0.0, odo(0.0), Some(&obs)).unwrap();
     assert_eq!(c.mode, AvoidMode::Recover);
     let (mut t, mut yaw) = (0.0, 0.0f64);
     loop {
         t += 0.05;
-        let c = a.update(t, yaw, None).unwrap();
+        let c = a.update(t, odo(yaw), None).unwrap();
         if c.mode == AvoidMode::Settle {
             break;
         }
@@ -199,7 +205,7 @@ fn repeated_stops_count_as_boxed_in() {
     for _ in 0..2000 {
         let fresh =
             (a.mode() == AvoidMode::Wander || a.mode() == AvoidMode::Settle).then_some(&obs);
-        let c = a.update(t, yaw, fresh).unwrap();
+        let c = a.update(t, odo(yaw), fresh).unwrap();
         recovered |= c.mode == AvoidMode::Recover;
         yaw += c.turn_rate_rad_s * 0.05;
         t += 0.05;
@@ -243,19 +249,65 @@ fn after_a_source_reset_it_creeps_straight_until_fresh_divergence() {
     let mut t = 0.0;
     // Reach cruise on fresh, clear divergence.
     while t < 5.0 {
-        a.update(t, 0.0, Some(&obs)).unwrap();
+        a.update(t, odo(0.0), Some(&obs)).unwrap();
         t += 0.05;
     }
-    let c = a.update(t, 0.3, Some(&obs)).unwrap();
+    let c = a.update(t, odo(0.3), Some(&obs)).unwrap();
     assert!((c.speed_m_s - p.cruise_speed_m_s).abs() < 1e-9, "{c:?}");
     // A saccade: the data is stale at once.
     a.note_source_reset();
-    let c = a.update(t + 0.05, 0.3, None).unwrap();
+    let c = a.update(t + 0.05, odo(0.3), None).unwrap();
     assert_eq!(c.mode, AvoidMode::Wander);
     assert!((c.speed_m_s - p.cruise_speed_m_s * p.blind_speed_fraction).abs() < 1e-9);
     assert_eq!(c.turn_rate_rad_s, 0.0);
     // Fresh data again: it steers and speeds up.
-    let c = a.update(t + 0.1, 0.3, Some(&obs)).unwrap();
+    let c = a.update(t + 0.1, odo(0.3), Some(&obs)).unwrap();
     assert!(c.turn_rate_rad_s != 0.0, "{c:?}");
     assert!(c.speed_m_s > p.cruise_speed_m_s * p.blind_speed_fraction);
+}
+
+#[test]
+fn a_stall_told_by_odometry_backs_up_and_turns_away() {
+    let p = params();
+    let clear = Image::filled(W, H, 0.0f32);
+    let obs = DivergenceObservation {
+        field: clear.view(),
+        pan_rad: 0.0,
+    };
+    let dt = 0.05;
+    // Wheels turning as commanded: nothing happens however long it drives.
+    let mut a = Avoider::new(p.clone(), 0.0).unwrap();
+    let mut t = 0.0;
+    let mut last = 0.0;
+    while t < 10.0 {
+        let fresh = (t % 0.3 < dt).then_some(&obs);
+        last = a
+            .update(t, OdometryReading::new(0.0, last), fresh)
+            .unwrap()
+            .speed_m_s;
+        t += dt;
+    }
+    assert_eq!(a.stalls(), 0);
+    assert_eq!(a.mode(), AvoidMode::Wander);
+    // Commanded forward but the wheels measure nothing (pushing on something unseen).
+    let mut stalled_at = None;
+    let mut modes = vec![];
+    while t < 20.0 {
+        let fresh = (t % 0.3 < dt).then_some(&obs);
+        let c = a.update(t, OdometryReading::new(0.0, 0.0), fresh).unwrap();
+        if stalled_at.is_none() && a.stalls() == 1 {
+            stalled_at = Some(t);
+        }
+        if modes.last() != Some(&c.mode) {
+            modes.push(c.mode);
+        }
+        if c.mode == AvoidMode::Stop && c.speed_m_s < 0.0 {
+            break;
+        }
+        t += dt;
+    }
+    let at = stalled_at.expect("no stall told");
+    assert!(at - 10.0 >= p.stall_time_s - 1e-9 && at - 10.0 < p.stall_time_s + 1.0);
+    // Stop, then back up (negative speed) before turning away.
+    assert_eq!(modes.last(), Some(&AvoidMode::Stop), "{modes:?}");
 }

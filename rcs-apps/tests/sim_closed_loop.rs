@@ -11,8 +11,8 @@ use rcs_apps::indoor::{
     VisionParams,
 };
 use rcs_apps::sim::{
-    BaseDynamics, BaseParams, CameraParams, SimpleBase, World, WorldKind, WorldParams, draw_plan,
-    hazard_picture, png,
+    CameraParams, World, WorldKind, WorldParams, default_base_params, draw_plan, hazard_picture,
+    png,
 };
 
 /// `RCS_SIM_SET="avoid.KEY=VALUE,vision.KEY=VALUE"` overrides parameters (for tuning).
@@ -40,7 +40,7 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     let (avoid, vision) = overrides();
     let mut lp = ClosedLoop::new(
         world,
-        SimpleBase::new(&BaseParams::default()).unwrap(),
+        default_base_params(),
         CameraParams::default(),
         CamusDivergence::new(vision).unwrap(),
         avoid,
@@ -51,8 +51,17 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     let trace = std::env::var_os("RCS_SIM_TRACE").is_some();
     let mut log = std::collections::VecDeque::new();
     let steps = (seconds / 0.01).round() as u64;
+    let diag = std::env::var_os("RCS_SIM_DIAG").is_some();
+    let (mut last_stops, mut free_at_stop, mut corridor_stops) = (0, Vec::new(), 0);
     for i in 0..steps {
         lp.step().unwrap();
+        if diag && lp.avoider.stops() != last_stops {
+            // Diagnostics only: how far the footprint could really have gone straight on.
+            last_stops = lp.avoider.stops();
+            free_at_stop.push(free_ahead(&lp.world, lp.robot.pose));
+            let m = lp.avoider.maps();
+            corridor_stops += usize::from(m.corridor > m.ahead_mean);
+        }
         if trace && i % 5 == 0 {
             // Diagnostics only: the true clearance never reaches the behaviour.
             let c = lp.world.clearance(lp.robot.pose.position()) - 0.2;
@@ -60,8 +69,8 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
                 "t {:.2} {:?} v {:.3} w {:.2} ahead {:.3} pan {:.1} clear {:.3}",
                 lp.time_s(),
                 lp.avoider.mode(),
-                lp.robot.base.twist().v_m_s,
-                lp.robot.base.twist().omega_rad_s,
+                lp.robot.twist().v_m_s,
+                lp.robot.twist().omega_rad_s,
                 lp.avoider.maps().ahead_divergence,
                 lp.pan_rad().to_degrees(),
                 c
@@ -79,6 +88,17 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     }
     let s = lp.summary();
     let wall_s = wall.elapsed().as_secs_f64();
+    if diag {
+        free_at_stop.sort_by(f64::total_cmp);
+        let q = |f: f64| free_at_stop.get(((free_at_stop.len() as f64 - 1.0) * f) as usize);
+        println!(
+            "{name}: free distance ahead at stops: n {} ({corridor_stops} by the corridor) q10 {:?} median {:?} q90 {:?}",
+            free_at_stop.len(),
+            q(0.1),
+            q(0.5),
+            q(0.9)
+        );
+    }
     if let Some(dir) = std::env::var_os("RCS_SIM_OUT") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -110,6 +130,17 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     s
 }
 
+/// How far the footprint can move straight along the heading before it touches (up to
+/// 3 m): ground truth for diagnostics, never seen by the behaviour.
+fn free_ahead(world: &World, pose: rcs_apps::sim::Pose2) -> f64 {
+    let dir = rcs_apps::sim::Vec2::from_angle(pose.yaw);
+    let mut d = 0.0;
+    while d < 3.0 && world.clearance(pose.position() + dir.scale(d)) > 0.2 {
+        d += 0.02;
+    }
+    d
+}
+
 fn nominal(seconds: f64) -> f64 {
     AvoidParams::default().cruise_speed_m_s * seconds
 }
@@ -119,7 +150,9 @@ fn a_short_gauntlet_run_drives_on_vision_and_is_reproducible() {
     let world = World::gauntlet(&WorldParams::default());
     let a = run(world.clone(), 10.0, "gauntlet-10s");
     assert!(a.divergence_updates > 20, "{a:?}");
-    assert!(a.distance_m > 0.5 * nominal(10.0), "{a:?}");
+    // From rest: the speed ramp (speed_ramp_m_s2) takes the first seconds.
+    assert!(a.distance_m > 0.4 * nominal(10.0), "{a:?}");
+    assert_eq!(a.collisions, 0, "{a:?}");
     assert_eq!(a, run(world, 10.0, "gauntlet-10s"));
 }
 

@@ -4,8 +4,8 @@ use proptest::prelude::*;
 use rcs_apps::sim::collision::{footprint_clearance, footprint_overlaps};
 use rcs_apps::sim::texture::SurfaceTexture;
 use rcs_apps::sim::{
-    BaseDynamics, BaseParams, Obstacle, ObstacleKind, Pose2, Robot, Shape, SimpleBase, Twist, Vec2,
-    World, WorldParams,
+    Obstacle, ObstacleKind, Pose2, Robot, Shape, Twist, Vec2, World, WorldParams,
+    default_base_params,
 };
 
 fn world_with(shapes: &[Shape]) -> World {
@@ -107,56 +107,87 @@ proptest! {
     }
 }
 
+/// Drives `robot` for `steps` steps of `dt` under `set_point`, re-sent every 0.3 s (the
+/// indoor base's ~3 Hz); returns whether any step was blocked.
+fn drive(robot: &mut Robot, w: &World, set_point: Twist, steps: usize, dt: f64) -> bool {
+    let mut blocked = false;
+    for i in 0..steps {
+        if i % 30 == 0 {
+            robot.command(set_point).unwrap();
+        }
+        blocked |= !robot.step(w, dt);
+    }
+    blocked
+}
+
 #[test]
-fn the_robot_stops_at_a_wall_and_counts_one_collision() {
+fn the_robot_stalls_at_a_wall_and_counts_one_collision() {
     let wall = Shape::Segment {
         a: Vec2::new(2.0, -5.0),
         b: Vec2::new(2.0, 5.0),
     };
     let w = world_with(&[wall]);
-    let base = SimpleBase::new(&BaseParams::default()).unwrap();
     let r = 0.2;
-    let mut robot = Robot::new(base, Pose2::new(0.0, 0.0, 0.0), r);
+    let mut robot = Robot::new(default_base_params(), Pose2::new(0.0, 0.0, 0.0), r).unwrap();
     let dt = 0.01;
-    let mut blocked = false;
-    for _ in 0..1000 {
-        blocked |= !robot.step(&w, Twist::new(0.3, 0.0), dt);
-    }
-    assert!(blocked);
+    assert!(drive(&mut robot, &w, Twist::new(0.3, 0.0), 1000, dt));
     assert_eq!(robot.collisions.count(), 1, "pushing on is one event");
     let x = robot.pose.x;
     assert!(x <= 2.0 - r && x > 2.0 - r - 0.3 * dt, "stopped at {x}");
     assert!(robot.collisions.min_clearance() >= 0.0);
     let e = robot.collisions.events()[0];
     assert!(e.time_s > 5.0 && e.time_s < 7.0, "{e:?}");
+    // Stalled: the controller drives on, the wheels measure nothing; pivoting still works.
+    assert!((robot.output().v_m_s - 0.3).abs() < 1e-9);
+    assert_eq!(robot.twist().v_m_s, 0.0);
+    let yaw = robot.pose.yaw;
+    drive(&mut robot, &w, Twist::new(0.3, 0.5), 100, dt);
+    assert!(robot.pose.yaw > yaw + 0.3, "pivots while stalled");
+    assert!((robot.pose.x - x).abs() < 1e-12);
     // Backing off ends the contact; driving on again is a second event.
-    for _ in 0..100 {
-        robot.step(&w, Twist::new(-0.2, 0.0), dt);
-    }
+    drive(&mut robot, &w, Twist::new(-0.2, 0.0), 100, dt);
     assert!(!robot.collisions.in_contact());
-    for _ in 0..300 {
-        robot.step(&w, Twist::new(0.3, 0.0), dt);
-    }
+    drive(&mut robot, &w, Twist::new(0.3, 0.0), 300, dt);
     assert_eq!(robot.collisions.count(), 2);
 }
 
 #[test]
-fn the_base_respects_its_limits() {
-    let p = BaseParams::default();
-    let mut base = SimpleBase::new(&p).unwrap();
-    let t = base.step(Twist::new(10.0, 10.0), 0.1);
-    assert!((base.twist().v_m_s - p.max_accel_m_s2 * 0.1).abs() < 1e-12);
-    assert!((t.v_m_s - 0.5 * p.max_accel_m_s2 * 0.1).abs() < 1e-12);
-    for _ in 0..100 {
-        base.step(Twist::new(10.0, 10.0), 0.1);
+fn the_base_is_rcs_motions_with_its_limits_and_watchdog() {
+    let p = default_base_params();
+    let w = world_with(&[]);
+    let mut robot = Robot::new(p.clone(), Pose2::new(0.0, 0.0, 0.0), 0.2).unwrap();
+    robot.command(Twist::new(10.0, 10.0)).unwrap();
+    robot.step(&w, 0.1);
+    // Acceleration-limited ramp; the step moves at the mean of old and new output.
+    assert!((robot.output().v_m_s - p.max_accel_m_per_s2 * 0.1).abs() < 1e-12);
+    assert!((robot.twist().v_m_s - 0.5 * p.max_accel_m_per_s2 * 0.1).abs() < 1e-12);
+    for _ in 0..5 {
+        robot.command(Twist::new(10.0, 10.0)).unwrap();
+        for _ in 0..3 {
+            robot.step(&w, 0.1);
+        }
     }
-    assert!((base.twist().v_m_s - p.max_speed_m_s).abs() < 1e-12);
-    assert!((base.twist().omega_rad_s - p.max_turn_rate_deg_s.to_radians()).abs() < 1e-12);
+    assert!((robot.output().v_m_s - p.max_speed_m_per_s).abs() < 1e-12);
+    assert!((robot.output().omega_rad_s - p.max_turn_rate_rad_per_s).abs() < 1e-12);
+    // No more commands: the watchdog brakes the base to rest within its bound.
+    let last = robot.time_s();
+    let mut stopped = None;
+    for _ in 0..400 {
+        robot.step(&w, 0.01);
+        if stopped.is_none() && robot.output() == Twist::default() {
+            stopped = Some(robot.time_s());
+        }
+    }
+    assert!(robot.watchdog_stopped());
+    let t = stopped.expect("the watchdog never stopped the base") - last;
     assert!(
-        SimpleBase::new(&BaseParams {
-            max_speed_m_s: -1.0,
-            ..p
-        })
-        .is_err()
+        t > p.watchdog_timeout_s && t <= p.watchdog_stop_bound_s() + 0.02,
+        "{t}"
     );
+    assert!(robot.command(Twist::new(f64::NAN, 0.0)).is_err());
+    let bad = rcs_motion::base::BaseParams {
+        max_speed_m_per_s: -1.0,
+        ..p
+    };
+    assert!(Robot::new(bad, Pose2::new(0.0, 0.0, 0.0), 0.2).is_err());
 }

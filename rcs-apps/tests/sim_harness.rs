@@ -4,7 +4,7 @@
 
 use rcs_apps::indoor::{AvoidParams, ClosedLoop, DivergenceSource, HarnessParams};
 use rcs_apps::sim::picture::draw_plan;
-use rcs_apps::sim::{BaseParams, CameraParams, SimError, SimpleBase, World, WorldParams};
+use rcs_apps::sim::{CameraParams, SimError, World, WorldParams, default_base_params};
 use rcs_vision::image::Image;
 
 /// Reports a constant divergence field every `every` frames.
@@ -42,10 +42,9 @@ impl DivergenceSource for Constant {
 
 fn run(value: f32, seconds: f64) -> (rcs_apps::indoor::RunSummary, Vec<rcs_apps::sim::Vec2>, bool) {
     let world = World::gauntlet(&WorldParams::default());
-    let base = SimpleBase::new(&BaseParams::default()).unwrap();
     let mut lp = ClosedLoop::new(
         world,
-        base,
+        default_base_params(),
         CameraParams::default(),
         Constant::new(value, 3),
         AvoidParams::default(),
@@ -69,7 +68,13 @@ fn a_blind_robot_drives_into_a_chair_and_it_is_counted() {
     assert!(s.min_clearance_m >= 0.0);
     assert!((s.sim_time_s - 25.0).abs() < 1e-6);
     assert_eq!(s.frames, 250);
-    assert_eq!(s.divergence_updates, 83);
+    // A field every 3rd frame, but for the restart after the stall recovery's turn.
+    assert!(
+        s.divergence_updates > 70 && s.divergence_updates <= 83,
+        "{s:?}"
+    );
+    // Pushing against the chair it cannot see: the odometry tells the stall.
+    assert!(s.stalls >= 1, "{s:?}");
     let first = s.collision_events[0];
     assert!(first.time_s > 15.0 && first.time_s < 21.0, "{first:?}");
     assert!(

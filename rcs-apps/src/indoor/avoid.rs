@@ -91,17 +91,22 @@ pub struct AvoidParams {
     /// Speed fraction while the divergence is stale (it must move a little to see flow).
     pub blind_speed_fraction: f64,
     /// Divergence scales with speed (2 V / Z): compare it with the thresholds as if
-    /// measured at cruise speed, using the speed the robot commanded over the flow window.
+    /// measured at cruise speed, using the forward speed odometry measured over the flow
+    /// window (at least `max(blind_speed_fraction, 0.25)` of cruise).
     pub speed_normalize: bool,
     /// Time constant of the commanded-speed average used by `speed_normalize`, seconds.
     pub speed_window_s: f64,
     /// Half width of the robot's corridor ahead, metres: a column whose divergence `d`
-    /// puts its surface (depth `2 V / d` at cruise speed `V`) inside the corridor counts
+    /// puts its surface (depth `2 V / d`, V the odometry's speed over the flow window)
+    /// inside the corridor counts
     /// as ahead whatever its bearing (close obstacles seen from the side). 0 disables.
     pub corridor_half_width_m: f64,
     /// Factor on a corridor column's divergence before it is compared with the stop and
     /// slow thresholds (a single column is noisier than the ahead sector's mean).
     pub corridor_weight: f64,
+    /// Neighbouring columns a surface must cover to count in the corridor test (the test
+    /// takes their least divergence). 1: every column on its own.
+    pub corridor_columns: usize,
     /// After stopping for an imminent collision, back up along the way it came (free, by
     /// its own odometry) this long before turning, seconds. 0 disables.
     pub backup_time_s: f64,
@@ -111,6 +116,15 @@ pub struct AvoidParams {
     /// a turn or a blind spell the robot speeds up gently, so a few fresh divergence
     /// fields arrive before it is fast). 0 disables.
     pub speed_ramp_m_s2: f64,
+    /// Stall check: while the commanded forward speed (averaged over `speed_window_s`) is
+    /// above `stall_command_fraction` of cruise and the odometry's forward speed stays below
+    /// `stall_speed_fraction` of it for `stall_time_s`, the robot is pushing against
+    /// something it did not see: it backs up and turns away. 0 disables.
+    pub stall_time_s: f64,
+    /// Commanded speed (fraction of cruise) above which the stall check runs.
+    pub stall_command_fraction: f64,
+    /// Measured speed, as a fraction of the commanded speed, below which the wheels stall.
+    pub stall_speed_fraction: f64,
 }
 
 impl Default for AvoidParams {
@@ -147,14 +161,18 @@ impl Default for AvoidParams {
             speed_window_s: 0.8,
             corridor_half_width_m: 0.3,
             corridor_weight: 0.6,
+            corridor_columns: 3,
             backup_time_s: 1.0,
             backup_speed_fraction: 0.5,
             speed_ramp_m_s2: 0.05,
+            stall_time_s: 1.0,
+            stall_command_fraction: 0.25,
+            stall_speed_fraction: 0.25,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, backup_time_s, backup_speed_fraction, speed_ramp_m_s2";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -184,6 +202,12 @@ impl AvoidParams {
             self.middle_rows >= 1,
             "middle_rows",
             self.middle_rows as f64,
+            "must be at least 1",
+        )?;
+        check(
+            self.corridor_columns >= 1,
+            "corridor_columns",
+            self.corridor_columns as f64,
             "must be at least 1",
         )?;
         let positive = [
@@ -219,6 +243,7 @@ impl AvoidParams {
             ("corridor_weight", self.corridor_weight),
             ("backup_time_s", self.backup_time_s),
             ("speed_ramp_m_s2", self.speed_ramp_m_s2),
+            ("stall_time_s", self.stall_time_s),
         ];
         for (name, v) in non_negative {
             check(
@@ -240,6 +265,8 @@ impl AvoidParams {
             ("settle_speed_fraction", self.settle_speed_fraction),
             ("blind_speed_fraction", self.blind_speed_fraction),
             ("backup_speed_fraction", self.backup_speed_fraction),
+            ("stall_command_fraction", self.stall_command_fraction),
+            ("stall_speed_fraction", self.stall_speed_fraction),
         ] {
             check((0.0..=1.0).contains(&v), name, v, "must be in 0..=1")?;
         }
@@ -285,9 +312,13 @@ impl AvoidParams {
             "speed_window_s" => self.speed_window_s = parse_value(key, value)?,
             "corridor_half_width_m" => self.corridor_half_width_m = parse_value(key, value)?,
             "corridor_weight" => self.corridor_weight = parse_value(key, value)?,
+            "corridor_columns" => self.corridor_columns = parse_value(key, value)?,
             "backup_time_s" => self.backup_time_s = parse_value(key, value)?,
             "backup_speed_fraction" => self.backup_speed_fraction = parse_value(key, value)?,
             "speed_ramp_m_s2" => self.speed_ramp_m_s2 = parse_value(key, value)?,
+            "stall_time_s" => self.stall_time_s = parse_value(key, value)?,
+            "stall_command_fraction" => self.stall_command_fraction = parse_value(key, value)?,
+            "stall_speed_fraction" => self.stall_speed_fraction = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -354,9 +385,17 @@ pub struct HazardMaps {
     /// Mean positive divergence of the columns within the "ahead" sector, or the largest
     /// divergence of a column whose surface lies in the robot's corridor if larger, 1/s.
     pub ahead_divergence: f32,
+    /// Mean positive divergence of the columns within the "ahead" sector, 1/s.
+    pub ahead_mean: f32,
+    /// Largest divergence of a column whose surface lies in the robot's corridor, times
+    /// `corridor_weight`, 1/s.
+    pub corridor: f32,
     row: Vec<f32>,
     /// Factor applied to the divergence before anything else (speed normalisation).
     gain: f32,
+    /// Forward speed the divergence was measured at (after the gain), m/s: a column's
+    /// surface is `2 V / d` ahead.
+    depth_speed_m_s: f64,
 }
 
 impl HazardMaps {
@@ -373,8 +412,11 @@ impl HazardMaps {
             goal: vec![0.0; n],
             composite: vec![0.0; n],
             ahead_divergence: 0.0,
+            ahead_mean: 0.0,
+            corridor: 0.0,
             row: Vec::new(),
             gain: 1.0,
+            depth_speed_m_s: params.cruise_speed_m_s,
             params,
         })
     }
@@ -417,10 +459,19 @@ impl HazardMaps {
                 ahead_sum += d;
                 ahead_n += 1;
             }
-            if p.corridor_half_width_m > 0.0 && d > 1e-6 && bearing.abs() < 1.4 {
-                let depth = 2.0 * p.cruise_speed_m_s / d;
+            // A surface in the corridor must show on `corridor_columns` neighbouring
+            // columns (their least divergence): one column's peak is mostly noise.
+            let half = p.corridor_columns / 2;
+            let (x0, x1) = (x.saturating_sub(half), (x + half).min(w - 1));
+            let dc = self.row[x0..=x1]
+                .iter()
+                .fold(f32::INFINITY, |m, &v| m.min(v * self.gain))
+                .max(0.0);
+            let d_c = f64::from(dc);
+            if p.corridor_half_width_m > 0.0 && d_c > 1e-6 && bearing.abs() < 1.4 {
+                let depth = 2.0 * self.depth_speed_m_s / d_c;
                 if (depth * bearing.tan()).abs() < p.corridor_half_width_m {
-                    corridor_max = corridor_max.max(d);
+                    corridor_max = corridor_max.max(d_c);
                 }
             }
             for (i, h) in self.divergence.iter_mut().enumerate() {
@@ -436,7 +487,9 @@ impl HazardMaps {
         } else {
             0.0
         };
-        self.ahead_divergence = mean_ahead.max(p.corridor_weight * corridor_max) as f32;
+        self.ahead_mean = mean_ahead as f32;
+        self.corridor = (p.corridor_weight * corridor_max) as f32;
+        self.ahead_divergence = self.ahead_mean.max(self.corridor);
         let mut best = 0;
         for i in 0..p.candidates {
             let h = p.candidate_heading(i);
@@ -497,6 +550,22 @@ impl DivergenceObservation<'_> {
     }
 }
 
+/// What the behaviour knows of its own motion: the odometry (wheel encoders).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct OdometryReading {
+    /// Heading, radians (world frame of the odometry).
+    pub yaw_rad: f64,
+    /// Forward speed measured by the wheels, m/s.
+    pub speed_m_s: f64,
+}
+
+impl OdometryReading {
+    /// A reading of heading `yaw_rad` and measured forward speed `speed_m_s`.
+    pub const fn new(yaw_rad: f64, speed_m_s: f64) -> Self {
+        Self { yaw_rad, speed_m_s }
+    }
+}
+
 /// The avoidance behaviour: stateful, pure (no runtime, no clock of its own).
 #[derive(Clone, Debug)]
 pub struct Avoider {
@@ -519,8 +588,13 @@ pub struct Avoider {
     last_fresh_s: f64,
     /// Commanded speed, averaged over `speed_window_s`, m/s.
     speed_avg_m_s: f64,
+    /// Forward speed measured by odometry, averaged over `speed_window_s`, m/s.
+    measured_avg_m_s: f64,
     last_update_s: f64,
     last_speed_m_s: f64,
+    /// Since when the wheels have been stalled while commanded forward.
+    stall_since_s: Option<f64>,
+    stalls_total: usize,
 }
 
 impl Avoider {
@@ -545,8 +619,11 @@ impl Avoider {
             recoveries_total: 0,
             last_fresh_s: 0.0,
             speed_avg_m_s: 0.0,
+            measured_avg_m_s: 0.0,
             last_update_s: 0.0,
             last_speed_m_s: 0.0,
+            stall_since_s: None,
+            stalls_total: 0,
         })
     }
 
@@ -575,6 +652,11 @@ impl Avoider {
         self.recoveries_total
     }
 
+    /// Stalls (pushing against something unseen, told by odometry) so far.
+    pub fn stalls(&self) -> usize {
+        self.stalls_total
+    }
+
     /// Tells the behaviour that the divergence source was reset (a saccade, or the end of
     /// a turn): the divergence it holds is stale from now on, so it creeps without
     /// turning until fresh divergence arrives instead of waiting `blind_after_s`.
@@ -582,24 +664,58 @@ impl Avoider {
         self.last_fresh_s = f64::NEG_INFINITY;
     }
 
+    /// +1 (left) or -1 (right): the side whose divergence hazard is smaller.
+    fn freer_side(&self) -> f64 {
+        let n = self.maps.divergence.len();
+        let left: f32 = self.maps.divergence[..n / 2].iter().sum();
+        let right: f32 = self.maps.divergence[n - n / 2..].iter().sum();
+        if left <= right { 1.0 } else { -1.0 }
+    }
+
+    /// The stall check: commanded forward (on average) but the wheels do not turn.
+    fn stalled(&mut self, now_s: f64, measured_m_s: f64) -> bool {
+        let p = &self.maps.params;
+        let driving = matches!(self.mode, AvoidMode::Wander | AvoidMode::Settle);
+        let commanded = self.speed_avg_m_s;
+        if p.stall_time_s <= 0.0
+            || !driving
+            || commanded < p.stall_command_fraction * p.cruise_speed_m_s
+            || measured_m_s >= p.stall_speed_fraction * commanded
+        {
+            self.stall_since_s = None;
+            return false;
+        }
+        let since = *self.stall_since_s.get_or_insert(now_s);
+        now_s - since >= p.stall_time_s
+    }
+
     fn enter(&mut self, mode: AvoidMode, now_s: f64) {
         self.mode = mode;
         self.mode_since_s = now_s;
     }
 
-    /// One behaviour cycle at time `now_s` with the base's heading `yaw_rad` (odometry)
-    /// and, when there is one, a fresh divergence observation. Allocates nothing.
+    /// One behaviour cycle at time `now_s` with the base's odometry and, when there is one,
+    /// a fresh divergence observation. Allocates nothing.
     ///
     /// # Errors
     /// [`SimError::SizeMismatch`] for an empty divergence field.
     pub fn update(
         &mut self,
         now_s: f64,
-        yaw_rad: f64,
+        odometry: OdometryReading,
         fresh: Option<&DivergenceObservation<'_>>,
     ) -> Result<SteeringCommand, SimError> {
         // Plain scalars: the copy allocates nothing.
         let p = self.maps.params.clone();
+        let yaw_rad = odometry.yaw_rad;
+        if self.stalled(now_s, odometry.speed_m_s) {
+            self.stalls_total += 1;
+            self.stall_since_s = None;
+            self.turn_sign = self.freer_side();
+            self.turn_left_rad = p.turn_away_deg.to_radians();
+            self.turn_last_yaw = yaw_rad;
+            self.enter(AvoidMode::Stop, now_s);
+        }
         let in_mode = now_s - self.mode_since_s;
         // Data is used while wandering, and while settling once the settle time is over.
         let use_data = matches!(self.mode, AvoidMode::Wander)
@@ -607,12 +723,17 @@ impl Avoider {
         if let (Some(obs), true) = (fresh, use_data) {
             let previous = wrap_angle(self.target_yaw - yaw_rad);
             let goal = wrap_angle(self.goal_yaw - yaw_rad);
-            self.maps.gain = if p.speed_normalize {
-                let floor = p.cruise_speed_m_s * p.blind_speed_fraction.max(0.25);
-                (p.cruise_speed_m_s / self.speed_avg_m_s.max(floor)) as f32
+            // The speed the flow window saw: the odometry's, not the command's (the base
+            // lags its single-buffered commands and ramps; a stall shows no motion).
+            let floor = p.cruise_speed_m_s * p.blind_speed_fraction.max(0.25);
+            let seen = self.measured_avg_m_s.max(floor);
+            if p.speed_normalize {
+                self.maps.gain = (p.cruise_speed_m_s / seen) as f32;
+                self.maps.depth_speed_m_s = p.cruise_speed_m_s;
             } else {
-                1.0
-            };
+                self.maps.gain = 1.0;
+                self.maps.depth_speed_m_s = seen;
+            }
             self.last_fresh_s = now_s;
             self.best = self.maps.compute(&obs.field, obs.pan_rad, previous, goal)?;
             if self.mode == AvoidMode::Settle {
@@ -629,11 +750,7 @@ impl Avoider {
                     self.stops.push(now_s);
                 }
                 self.stops_total += 1;
-                // Turn to the side whose divergence hazard is smaller.
-                let n = self.maps.divergence.len();
-                let left: f32 = self.maps.divergence[..n / 2].iter().sum();
-                let right: f32 = self.maps.divergence[n - n / 2..].iter().sum();
-                self.turn_sign = if left <= right { 1.0 } else { -1.0 };
+                self.turn_sign = self.freer_side();
                 let boxed = all_hazard || self.stops.len() >= p.boxed_in_stops;
                 let angle = if boxed {
                     self.recoveries_total += 1;
@@ -664,15 +781,18 @@ impl Avoider {
                 let max_rate = p.max_steer_rate_deg_s.to_radians();
                 let rate = (p.steer_gain_per_s * change).clamp(-max_rate, max_rate);
                 let blind = now_s - self.last_fresh_s > p.blind_after_s;
+                // How close the last divergence ahead came to the stop threshold (0..1).
+                let a = f64::from(self.maps.ahead_divergence);
+                let s = ((a - p.slow_divergence_per_s)
+                    / (p.stop_divergence_per_s - p.slow_divergence_per_s))
+                    .clamp(0.0, 1.0);
                 let fraction = if self.mode == AvoidMode::Settle {
                     p.settle_speed_fraction
                 } else if blind {
-                    p.blind_speed_fraction
+                    // No blind driving towards a hazard: the creep fades to a standstill
+                    // as the last hazard seen ahead nears the stop threshold.
+                    p.blind_speed_fraction * (1.0 - s)
                 } else {
-                    let a = f64::from(self.maps.ahead_divergence);
-                    let s = ((a - p.slow_divergence_per_s)
-                        / (p.stop_divergence_per_s - p.slow_divergence_per_s))
-                        .clamp(0.0, 1.0);
                     1.0 - s * (1.0 - p.min_speed_fraction)
                 };
                 SteeringCommand {
@@ -758,6 +878,7 @@ impl Avoider {
             1.0
         };
         self.speed_avg_m_s += (cmd.speed_m_s - self.speed_avg_m_s) * k;
+        self.measured_avg_m_s += (odometry.speed_m_s - self.measured_avg_m_s) * k;
         Ok(cmd)
     }
 }

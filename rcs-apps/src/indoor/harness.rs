@@ -20,11 +20,11 @@ use serde::{Deserialize, Serialize};
 
 use rcs_vision::image::Image;
 
-use super::avoid::{AvoidMode, AvoidParams, Avoider, DivergenceObservation};
+use rcs_motion::base::BaseParams;
+
+use super::avoid::{AvoidMode, AvoidParams, Avoider, DivergenceObservation, OdometryReading};
 use crate::sim::geom::Vec2;
-use crate::sim::{
-    BaseDynamics, Camera, CameraParams, CollisionEvent, Robot, SimError, Twist, World, check,
-};
+use crate::sim::{Camera, CameraParams, CollisionEvent, Robot, SimError, Twist, World, check};
 
 /// How far ahead a saccade anticipates the heading, seconds.
 pub const SACCADE_LEAD_S: f64 = 0.5;
@@ -155,6 +155,8 @@ pub struct RunSummary {
     pub stops: usize,
     /// Boxed-in recoveries.
     pub recoveries: usize,
+    /// Stalls told by odometry.
+    pub stalls: usize,
     /// Saccades of the gaze.
     pub saccades: usize,
     /// Fresh divergence fields the behaviour used or saw.
@@ -164,11 +166,11 @@ pub struct RunSummary {
 }
 
 /// The closed loop: world, robot, camera, divergence source and behaviour.
-pub struct ClosedLoop<S, B> {
+pub struct ClosedLoop<S> {
     /// The world.
     pub world: World,
     /// The robot (base model, pose, collisions).
-    pub robot: Robot<B>,
+    pub robot: Robot,
     /// The camera.
     pub camera: Camera,
     /// The divergence source.
@@ -188,7 +190,6 @@ pub struct ClosedLoop<S, B> {
     /// A fresh divergence field waits for the behaviour.
     pending: bool,
     command_buffer: Twist,
-    base_command: Twist,
     time_s: f64,
     step: u64,
     saccades: usize,
@@ -197,15 +198,16 @@ pub struct ClosedLoop<S, B> {
     last_hazard_s: f64,
 }
 
-impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
-    /// A loop in `world` with the robot at the world's start pose, driving towards its
-    /// heading.
+impl<S: DivergenceSource> ClosedLoop<S> {
+    /// A loop in `world` with the robot (base parameters `base`, e.g.
+    /// [`default_base_params`](crate::sim::default_base_params)) at the world's start pose,
+    /// driving towards its heading.
     ///
     /// # Errors
-    /// [`SimError::InvalidParameter`] for bad parameters.
+    /// [`SimError::InvalidParameter`] or [`SimError::Motion`] for bad parameters.
     pub fn new(
         world: World,
-        base: B,
+        base: BaseParams,
         camera: CameraParams,
         source: S,
         avoid: AvoidParams,
@@ -216,7 +218,7 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
         let frame = Image::new(camera.params().width, camera.params().height);
         let start = world.start;
         Ok(Self {
-            robot: Robot::new(base, start, params.robot_radius_m),
+            robot: Robot::new(base, start, params.robot_radius_m)?,
             avoider: Avoider::new(avoid, start.yaw)?,
             camera,
             source,
@@ -228,7 +230,6 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
             frame_pan: 0.0,
             pending: false,
             command_buffer: Twist::default(),
-            base_command: Twist::default(),
             time_s: 0.0,
             step: 0,
             saccades: 0,
@@ -277,9 +278,13 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
                 pan_rad: self.frame_pan,
             };
             let fresh = std::mem::take(&mut self.pending);
-            let cmd =
-                self.avoider
-                    .update(self.time_s, self.robot.pose.yaw, fresh.then_some(&obs))?;
+            let odometry = OdometryReading {
+                yaw_rad: self.robot.pose.yaw,
+                speed_m_s: self.robot.twist().v_m_s,
+            };
+            let cmd = self
+                .avoider
+                .update(self.time_s, odometry, fresh.then_some(&obs))?;
             self.command_buffer = Twist::new(cmd.speed_m_s, cmd.turn_rate_rad_s);
             if fresh && self.time_s - self.last_hazard_s >= self.params.hazard_every_s {
                 self.last_hazard_s = self.time_s;
@@ -289,10 +294,10 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
             }
         }
         if self.every(self.params.base_command_hz) {
-            self.base_command = self.command_buffer;
+            self.robot.command(self.command_buffer)?;
         }
         let yaw_before = self.robot.pose.yaw;
-        self.robot.step(&self.world, self.base_command, dt);
+        self.robot.step(&self.world, dt);
         let turned = crate::sim::geom::wrap_angle(self.robot.pose.yaw - yaw_before);
         let wandering = matches!(self.avoider.mode(), AvoidMode::Wander | AvoidMode::Settle);
         if wandering && self.params.stabilize_gaze {
@@ -301,7 +306,7 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
                 // Saccade to the anticipated heading: where the base will point
                 // `SACCADE_LEAD_S` from now at its present turn rate.
                 let half = 0.5 * self.params.max_gaze_deg.to_radians();
-                let ahead = self.robot.base.twist().omega_rad_s * SACCADE_LEAD_S;
+                let ahead = self.robot.twist().omega_rad_s * SACCADE_LEAD_S;
                 self.pan_rad = ahead.clamp(-half, half);
                 self.saccades += 1;
                 self.source.reset();
@@ -356,6 +361,7 @@ impl<S: DivergenceSource, B: BaseDynamics> ClosedLoop<S, B> {
             },
             stops: self.avoider.stops(),
             recoveries: self.avoider.recoveries(),
+            stalls: self.avoider.stalls(),
             saccades: self.saccades,
             divergence_updates: self.updates,
             frames: self.camera.frames(),

@@ -3,16 +3,19 @@
 //!
 //! | kind | role, level | does |
 //! |---|---|---|
-//! | `indoor_plant` | BG, servo | the [`World`], the base dynamics and footprint ([`Robot`] with [`SimpleBase`]), the gaze (pan stabilisation, saccades); accepts [`Twist`] set points; writes `pose`, `gaze`, `stats`, and the world once |
+//! | `indoor_plant` | BG, servo | the [`World`], the robot ([`Robot`]: rcs-motion's base controller with its limits and watchdog, the footprint, stalls at contact), the gaze (pan stabilisation, saccades); accepts [`Twist`] set points; writes `pose` (true, for the camera), `odometry` (for the behaviour), `gaze`, `stats`, and the world once |
 //! | `indoor_camera` | SP, servo (every k) | renders a [`CameraFrame`] from `pose` and `gaze` (`write_reusing`) |
 //! | `indoor_divergence` | SP, e-move | every new frame into [`CamusDivergence`]; writes a [`DivergenceField`] and the flow when fresh |
-//! | `indoor_behavior` | BG, prim | the [`Avoider`] on any fresh divergence; sends [`SteeringCommand`]s; writes `mode`, `hazard` |
+//! | `indoor_behavior` | BG, prim | the [`Avoider`] on any fresh divergence and the odometry (stall check); sends [`SteeringCommand`]s; writes `mode`, `hazard` |
 //! | `indoor_base` | BG, prim (every k) | reads its single-buffered command (only the newest is seen) and hands the set point to the plant |
 //!
-//! Default port names (wire them to entries in the file): plant `world`, `pose`, `gaze`,
-//! `stats`, reads `mode`; camera `world`, `pose`, `gaze`, `frame`; divergence `frame`,
-//! `divergence`, `flow`; behaviour `divergence`, `pose`, `gaze`, `mode`, `hazard`, command
-//! port `base`; base command port `plant`.
+//! Default port names (wire them to entries in the file): plant `world`, `pose`,
+//! `odometry`, `gaze`, `stats`, reads `mode`; camera `world`, `pose`, `gaze`, `frame`;
+//! divergence `frame`, `divergence`, `flow`; behaviour `divergence`, `odometry`, `gaze`,
+//! `mode`, `hazard`, command port `base`; base command port `plant`.
+//!
+//! The behaviour sees only the divergence, the gaze and the odometry (no true pose, no
+//! range): the camera alone reads the true `pose`, to render.
 //!
 //! Resets: a saccade or the end of a turn in place bumps the gaze `epoch`; the divergence
 //! node restarts its flow when a frame's epoch differs from the previous frame's, and the
@@ -32,14 +35,17 @@ use rcs_core::{
 use rcs_vision::Flow;
 use rcs_vision::image::Image;
 
-use super::avoid::{AvoidMode, AvoidParams, Avoider, DivergenceObservation, SteeringCommand};
+use super::avoid::{
+    AvoidMode, AvoidParams, Avoider, DivergenceObservation, OdometryReading, SteeringCommand,
+};
 use super::harness::{DivergenceSource, SACCADE_LEAD_S};
 use super::vision::{CamusDivergence, VisionParams};
 use crate::sim::geom::{Vec2, wrap_angle};
 use crate::sim::{
-    BaseDynamics, BaseParams, Camera, CameraParams, CollisionEvent, Pose2, Robot, SimError,
-    SimpleBase, Twist, World, WorldKind, WorldParams, check,
+    Camera, CameraParams, CollisionEvent, Pose2, Robot, SimError, Twist, World, WorldKind,
+    WorldParams, check, default_base_params,
 };
+use rcs_motion::base::BaseParams;
 
 /// Overrides applied by the node factories (the command line's `--world` and `--seed`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -117,6 +123,8 @@ pub struct BehaviorStats {
     pub stops: usize,
     /// Boxed-in recoveries.
     pub recoveries: usize,
+    /// Stalls told by odometry.
+    pub stalls: usize,
     /// Fresh divergence fields used.
     pub divergence_updates: usize,
 }
@@ -130,12 +138,13 @@ fn missing(what: &'static str) -> NodeError {
 }
 
 /// Parameters of `indoor_plant`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantParams {
     /// The world.
     pub world: WorldParams,
-    /// The base's limits.
+    /// The base (rcs-motion's `BaseParams`: limits, acceleration limits, watchdog; by
+    /// default [`default_base_params`]).
     pub base: BaseParams,
     /// Footprint radius, m.
     pub robot_radius_m: f64,
@@ -149,7 +158,7 @@ impl Default for PlantParams {
     fn default() -> Self {
         Self {
             world: WorldParams::default(),
-            base: BaseParams::default(),
+            base: default_base_params(),
             robot_radius_m: 0.2,
             max_gaze_deg: 20.0,
             stabilize_gaze: true,
@@ -164,7 +173,9 @@ impl PlantParams {
     /// [`SimError::InvalidParameter`] naming the first bad field.
     pub fn validate(&self) -> Result<(), SimError> {
         self.world.validate()?;
-        self.base.validate()?;
+        self.base
+            .validate()
+            .map_err(|e| SimError::Motion(e.to_string()))?;
         check(
             self.robot_radius_m > 0.0,
             "robot_radius_m",
@@ -184,16 +195,16 @@ impl PlantParams {
 pub struct Plant {
     params: PlantParams,
     world: Arc<World>,
-    robot: Robot<SimpleBase>,
+    robot: Robot,
     pan_rad: f64,
     epoch: u64,
     saccades: usize,
     last_mode: AvoidMode,
-    setpoint: Twist,
     input: Option<CommandInput<Twist>>,
     mode: Option<Reader<AvoidMode>>,
     world_out: Option<Writer<Arc<World>>>,
     pose_out: Option<Writer<Pose2>>,
+    odometry_out: Option<Writer<OdometryReading>>,
     gaze_out: Option<Writer<Gaze>>,
     stats_out: Option<Writer<PlantStats>>,
 }
@@ -206,8 +217,7 @@ impl Plant {
     pub fn new(params: PlantParams) -> Result<Self, SimError> {
         params.validate()?;
         let world = World::from_params(&params.world)?;
-        let base = SimpleBase::new(&params.base)?;
-        let robot = Robot::new(base, world.start, params.robot_radius_m);
+        let robot = Robot::new(params.base.clone(), world.start, params.robot_radius_m)?;
         Ok(Self {
             world: Arc::new(world),
             robot,
@@ -216,11 +226,11 @@ impl Plant {
             epoch: 0,
             saccades: 0,
             last_mode: AvoidMode::Wander,
-            setpoint: Twist::default(),
             input: None,
             mode: None,
             world_out: None,
             pose_out: None,
+            odometry_out: None,
             gaze_out: None,
             stats_out: None,
         })
@@ -230,6 +240,13 @@ impl Plant {
         let now = ctx.now();
         if let Some(w) = &mut self.pose_out {
             w.write(now, self.robot.pose);
+        }
+        if let Some(w) = &mut self.odometry_out {
+            // Exact odometry in simulation; zero forward speed while stalled.
+            w.write(
+                now,
+                OdometryReading::new(self.robot.pose.yaw, self.robot.twist().v_m_s),
+            );
         }
         if let Some(w) = &mut self.gaze_out {
             w.write(
@@ -265,6 +282,7 @@ impl BehaviorGeneration for Plant {
         self.mode = Some(ports.reader("mode")?);
         self.world_out = Some(ports.writer("world")?);
         self.pose_out = Some(ports.writer("pose")?);
+        self.odometry_out = Some(ports.writer("odometry")?);
         self.gaze_out = Some(ports.writer("gaze")?);
         self.stats_out = Some(ports.writer("stats")?);
         Ok(())
@@ -281,8 +299,14 @@ impl BehaviorGeneration for Plant {
     fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
         let input = self.input.as_mut().ok_or_else(|| missing("plant input"))?;
         if let Some(s) = input.read_new() {
-            self.setpoint = s.value;
-            input.report(ctx.now(), StatusState::Executing, 0.0);
+            let set_point = s.value;
+            drop(s);
+            match self.robot.command(set_point) {
+                Ok(()) => input.report(ctx.now(), StatusState::Executing, 0.0),
+                Err(e) => {
+                    input.report(ctx.now(), StatusState::Error(Arc::from(e.to_string())), 0.0)
+                }
+            }
         }
         let mode = self
             .mode
@@ -290,14 +314,14 @@ impl BehaviorGeneration for Plant {
             .and_then(|r| r.read().map(|s| s.value))
             .unwrap_or(AvoidMode::Wander);
         let yaw_before = self.robot.pose.yaw;
-        self.robot.step(&self.world, self.setpoint, ctx.dt_s());
+        self.robot.step(&self.world, ctx.dt_s());
         let turned = wrap_angle(self.robot.pose.yaw - yaw_before);
         let wandering = matches!(mode, AvoidMode::Wander | AvoidMode::Settle);
         if wandering && self.params.stabilize_gaze {
             self.pan_rad -= turned;
             let max = self.params.max_gaze_deg.to_radians();
             if self.pan_rad.abs() > max {
-                let ahead = self.robot.base.twist().omega_rad_s * SACCADE_LEAD_S;
+                let ahead = self.robot.twist().omega_rad_s * SACCADE_LEAD_S;
                 self.pan_rad = ahead.clamp(-0.5 * max, 0.5 * max);
                 self.saccades += 1;
                 self.epoch += 1;
@@ -455,7 +479,7 @@ pub struct BehaviorNode {
     last_epoch: u64,
     stats: BehaviorStats,
     divergence: Option<Reader<DivergenceField>>,
-    pose: Option<Reader<Pose2>>,
+    odometry: Option<Reader<OdometryReading>>,
     gaze: Option<Reader<Gaze>>,
     mode_out: Option<Writer<AvoidMode>>,
     hazard_out: Option<Writer<HazardSnapshot>>,
@@ -466,7 +490,7 @@ pub struct BehaviorNode {
 impl BehaviorGeneration for BehaviorNode {
     fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
         self.divergence = Some(ports.reader("divergence")?);
-        self.pose = Some(ports.reader("pose")?);
+        self.odometry = Some(ports.reader("odometry")?);
         self.gaze = Some(ports.reader("gaze")?);
         self.mode_out = Some(ports.writer("mode")?);
         self.hazard_out = Some(ports.writer("hazard")?);
@@ -476,12 +500,17 @@ impl BehaviorGeneration for BehaviorNode {
     }
 
     fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
-        let Some(pose) = self.pose.as_mut().and_then(|r| r.read().map(|s| s.value)) else {
+        let Some(odometry) = self
+            .odometry
+            .as_mut()
+            .and_then(|r| r.read().map(|s| s.value))
+        else {
             return Ok(());
         };
         if self.avoider.is_none() {
             // The goal direction is the heading at the start.
-            self.avoider = Some(Avoider::new(self.params.clone(), pose.yaw).map_err(node_err)?);
+            self.avoider =
+                Some(Avoider::new(self.params.clone(), odometry.yaw_rad).map_err(node_err)?);
         }
         let epoch = self
             .gaze
@@ -507,7 +536,7 @@ impl BehaviorGeneration for BehaviorNode {
             pan_rad: g.value.pan_rad,
         });
         let cmd = avoider
-            .update(now.as_secs_f64(), pose.yaw, obs.as_ref())
+            .update(now.as_secs_f64(), odometry, obs.as_ref())
             .map_err(node_err)?;
         let was_fresh = obs.is_some();
         drop(guard);
@@ -524,6 +553,7 @@ impl BehaviorGeneration for BehaviorNode {
         }
         self.stats.stops = avoider.stops();
         self.stats.recoveries = avoider.recoveries();
+        self.stats.stalls = avoider.stalls();
         if let Some(w) = &mut self.mode_out {
             w.write(now, avoider.mode());
         }
@@ -592,6 +622,7 @@ pub fn register_with(registry: &mut Registry, overrides: Overrides) -> Result<()
             .reads::<AvoidMode>("mode")
             .writes::<Arc<World>>("world")
             .writes::<Pose2>("pose")
+            .writes::<OdometryReading>("odometry")
             .writes::<Gaze>("gaze")
             .writes::<PlantStats>("stats"))
     })?;
@@ -638,7 +669,7 @@ pub fn register_with(registry: &mut Registry, overrides: Overrides) -> Result<()
             last_epoch: 0,
             stats: BehaviorStats::default(),
             divergence: None,
-            pose: None,
+            odometry: None,
             gaze: None,
             mode_out: None,
             hazard_out: None,
@@ -646,7 +677,7 @@ pub fn register_with(registry: &mut Registry, overrides: Overrides) -> Result<()
             command: None,
         })
         .reads::<DivergenceField>("divergence")
-        .reads::<Pose2>("pose")
+        .reads::<OdometryReading>("odometry")
         .reads::<Gaze>("gaze")
         .writes::<AvoidMode>("mode")
         .writes::<HazardSnapshot>("hazard")
@@ -689,6 +720,8 @@ pub struct IndoorSummary {
     pub stops: usize,
     /// Boxed-in recoveries.
     pub recoveries: usize,
+    /// Stalls told by odometry (pushing against something unseen).
+    pub stalls: usize,
     /// Saccades of the gaze.
     pub saccades: usize,
     /// Fresh divergence fields the behaviour used.
@@ -807,6 +840,7 @@ impl IndoorRecorder {
             },
             stops: b.stops,
             recoveries: b.recoveries,
+            stalls: b.stalls,
             saccades: stats.saccades,
             divergence_updates: b.divergence_updates,
         }

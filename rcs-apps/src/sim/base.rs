@@ -1,19 +1,22 @@
-//! The robot base: a differential-drive model behind a trait, and the robot that
-//! integrates its pose in a world and stops at contact.
+//! The robot in the world: rcs-motion's differential-drive base controller, the pose, the
+//! footprint, contact.
 //!
-//! [`BaseDynamics`] takes a commanded [`Twist`] (forward speed, turn rate) and returns the
-//! twist actually driven over a step; [`SimpleBase`] limits speed, turn rate and both
-//! accelerations. rcs-motion's simulated base (with its watchdog) plugs in by implementing
-//! the same trait. [`Robot`] integrates the pose along exact arcs, refuses a step that
-//! would make the footprint overlap an obstacle (the robot bumps and stops: a collision
-//! event), and keeps the distance driven.
+//! The base model is the library's: [`BaseController`] from `rcs_motion::base` (latest-value
+//! velocity set points with serial numbers, speed and acceleration limits, the watchdog).
+//! Its output is the set point of the wheel servos. [`Robot`] drives the pose along exact
+//! arcs at that output unless the footprint would overlap an obstacle: then the wheels
+//! stall (translation blocked, the robot can still pivot, since the footprint is a
+//! disc), a collision event begins, and the measured twist ([`Robot::twist`], what wheel
+//! odometry reports) differs from the controller's output, which is how a real base tells
+//! a stall.
 
+use rcs_motion::base::{BaseController, BaseMode, BaseParams, VelocityCommand};
 use serde::{Deserialize, Serialize};
 
+use super::SimError;
 use super::collision::{CollisionMonitor, footprint_clearance};
 use super::geom::Pose2;
 use super::world::World;
-use super::{SimError, check, parse_value};
 
 /// Forward speed and turn rate.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -31,180 +34,90 @@ impl Twist {
     }
 }
 
-/// A base model: how commanded velocities become motion.
-pub trait BaseDynamics {
-    /// Advances `dt_s` seconds under `command`; returns the mean twist over the step.
-    fn step(&mut self, command: Twist, dt_s: f64) -> Twist;
-    /// The robot touched an obstacle: the wheels stop now.
-    fn halt(&mut self);
-    /// The current twist.
-    fn twist(&self) -> Twist;
-}
-
-/// Limits of [`SimpleBase`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BaseParams {
-    /// Largest forward speed (either way), m/s.
-    pub max_speed_m_s: f64,
-    /// Largest forward acceleration, m/s^2.
-    pub max_accel_m_s2: f64,
-    /// Largest turn rate, degrees/s.
-    pub max_turn_rate_deg_s: f64,
-    /// Largest turn acceleration, degrees/s^2.
-    pub max_turn_accel_deg_s2: f64,
-}
-
-impl Default for BaseParams {
-    fn default() -> Self {
-        Self {
-            max_speed_m_s: 0.5,
-            max_accel_m_s2: 0.5,
-            max_turn_rate_deg_s: 90.0,
-            max_turn_accel_deg_s2: 180.0,
-        }
-    }
-}
-
-const BASE_KEYS: &str = "max_speed_m_s, max_accel_m_s2, max_turn_rate_deg_s, max_turn_accel_deg_s2";
-
-impl BaseParams {
-    /// Checks ranges.
-    ///
-    /// # Errors
-    /// [`SimError::InvalidParameter`] naming the first bad field.
-    pub fn validate(&self) -> Result<(), SimError> {
-        for (name, v) in [
-            ("max_speed_m_s", self.max_speed_m_s),
-            ("max_accel_m_s2", self.max_accel_m_s2),
-            ("max_turn_rate_deg_s", self.max_turn_rate_deg_s),
-            ("max_turn_accel_deg_s2", self.max_turn_accel_deg_s2),
-        ] {
-            check(
-                v > 0.0 && v.is_finite(),
-                name,
-                v,
-                "must be positive and finite",
-            )?;
-        }
-        Ok(())
-    }
-
-    /// Sets one field from text.
-    ///
-    /// # Errors
-    /// [`SimError::UnknownKey`] or [`SimError::BadValue`] naming the key.
-    pub fn set(&mut self, key: &str, value: &str) -> Result<(), SimError> {
-        match key {
-            "max_speed_m_s" => self.max_speed_m_s = parse_value(key, value)?,
-            "max_accel_m_s2" => self.max_accel_m_s2 = parse_value(key, value)?,
-            "max_turn_rate_deg_s" => self.max_turn_rate_deg_s = parse_value(key, value)?,
-            "max_turn_accel_deg_s2" => self.max_turn_accel_deg_s2 = parse_value(key, value)?,
-            _ => {
-                return Err(SimError::UnknownKey {
-                    key: key.to_string(),
-                    known: BASE_KEYS,
-                });
-            }
-        }
-        Ok(())
-    }
-}
-
-/// A differential-drive base with speed and acceleration limits (no watchdog: the caller
-/// commands it every step).
-#[derive(Clone, Debug, PartialEq)]
-pub struct SimpleBase {
-    max_v: f64,
-    max_a: f64,
-    max_w: f64,
-    max_alpha: f64,
-    twist: Twist,
-}
-
-impl SimpleBase {
-    /// A base at rest.
-    ///
-    /// # Errors
-    /// [`SimError::InvalidParameter`] for bad limits.
-    pub fn new(params: &BaseParams) -> Result<Self, SimError> {
-        params.validate()?;
-        Ok(Self {
-            max_v: params.max_speed_m_s,
-            max_a: params.max_accel_m_s2,
-            max_w: params.max_turn_rate_deg_s.to_radians(),
-            max_alpha: params.max_turn_accel_deg_s2.to_radians(),
-            twist: Twist::default(),
-        })
-    }
-}
-
-fn approach(current: f64, target: f64, max_step: f64) -> f64 {
-    current + (target - current).clamp(-max_step, max_step)
-}
-
-impl BaseDynamics for SimpleBase {
-    fn step(&mut self, command: Twist, dt_s: f64) -> Twist {
-        let v_target = command.v_m_s.clamp(-self.max_v, self.max_v);
-        let w_target = command.omega_rad_s.clamp(-self.max_w, self.max_w);
-        let before = self.twist;
-        self.twist.v_m_s = approach(before.v_m_s, v_target, self.max_a * dt_s);
-        self.twist.omega_rad_s = approach(before.omega_rad_s, w_target, self.max_alpha * dt_s);
-        Twist::new(
-            0.5 * (before.v_m_s + self.twist.v_m_s),
-            0.5 * (before.omega_rad_s + self.twist.omega_rad_s),
-        )
-    }
-
-    fn halt(&mut self) {
-        self.twist = Twist::default();
-    }
-
-    fn twist(&self) -> Twist {
-        self.twist
+/// The base parameters the simulated indoor robot uses by default: rcs-motion's defaults
+/// (0.5 m/s, 1.5 rad/s, 1 m/s^2, 3 rad/s^2) with a 1 s watchdog, since the indoor base
+/// reads its command buffer at about 3 Hz and the watchdog must outlast that period.
+pub fn default_base_params() -> BaseParams {
+    BaseParams {
+        watchdog_timeout_s: 1.0,
+        ..BaseParams::default()
     }
 }
 
 /// Clearance at which a contact is over, metres.
 pub const CONTACT_RELEASE_M: f64 = 0.01;
 
-/// A robot in a world: base model, pose, footprint and collision record.
+/// A robot in a world: base controller, pose, footprint and collision record.
 #[derive(Clone, Debug)]
-pub struct Robot<B> {
-    /// The base model.
-    pub base: B,
-    /// The pose now.
+pub struct Robot {
+    /// The base controller (rcs-motion's): its output drives the wheels.
+    pub base: BaseController,
+    /// The pose now (in simulation the odometry is exact, so this is also the odometry).
     pub pose: Pose2,
     /// Collisions and clearance.
     pub collisions: CollisionMonitor,
+    twist: Twist,
+    serial: u64,
     distance: f64,
     time: f64,
 }
 
-impl<B: BaseDynamics> Robot<B> {
-    /// A robot at `pose` with a footprint of `radius_m`.
-    pub fn new(base: B, pose: Pose2, radius_m: f64) -> Self {
-        Self {
-            base,
+impl Robot {
+    /// A robot at rest at `pose` with a footprint of `radius_m`.
+    ///
+    /// # Errors
+    /// [`SimError::Motion`] for bad base parameters.
+    pub fn new(base: BaseParams, pose: Pose2, radius_m: f64) -> Result<Self, SimError> {
+        Ok(Self {
+            base: BaseController::new(base).map_err(|e| SimError::Motion(e.to_string()))?,
             pose,
             collisions: CollisionMonitor::new(radius_m),
+            twist: Twist::default(),
+            serial: 0,
             distance: 0.0,
             time: 0.0,
-        }
+        })
     }
 
-    /// Advances `dt_s` under `command`. A step that would overlap an obstacle is refused:
-    /// the robot stays where it was, the base halts, and a collision event begins (if one
-    /// was not already going on; it ends once clearance exceeds [`CONTACT_RELEASE_M`]). Returns whether the step was taken.
-    pub fn step(&mut self, world: &World, command: Twist, dt_s: f64) -> bool {
-        let twist = self.base.step(command, dt_s);
-        let next = self.pose.integrate(twist.v_m_s, twist.omega_rad_s, dt_s);
+    /// Sends a velocity set point to the base now (latest value: it replaces any set point
+    /// not yet acted on; the watchdog stops the base when they stop coming).
+    ///
+    /// # Errors
+    /// [`SimError::Motion`] for a non-finite set point (it is then ignored).
+    pub fn command(&mut self, set_point: Twist) -> Result<(), SimError> {
+        self.serial += 1;
+        self.base
+            .command(
+                VelocityCommand {
+                    serial: self.serial,
+                    speed_m_per_s: set_point.v_m_s,
+                    turn_rate_rad_per_s: set_point.omega_rad_s,
+                },
+                self.time,
+            )
+            .map_err(|e| SimError::Motion(e.to_string()))
+    }
+
+    /// Advances `dt_s`: the controller ramps its output (and checks its watchdog), the
+    /// robot moves at the mean of the old and new output over the step. A step whose
+    /// translation would overlap an obstacle is blocked: the robot only pivots, a collision
+    /// event begins (if one was not already going on; it ends once clearance exceeds
+    /// [`CONTACT_RELEASE_M`]). Returns whether the step was taken in full.
+    pub fn step(&mut self, world: &World, dt_s: f64) -> bool {
+        let before = self.base.status();
         self.time += dt_s;
+        let after = self.base.update(self.time, dt_s);
+        let v = 0.5 * (before.speed_m_per_s + after.speed_m_per_s);
+        let w = 0.5 * (before.turn_rate_rad_per_s + after.turn_rate_rad_per_s);
+        let next = self.pose.integrate(v, w, dt_s);
         let r = self.collisions.radius();
         let clearance = footprint_clearance(world, next.position(), r);
         if clearance < 0.0 {
-            self.base.halt();
-            self.collisions.contact(true, next.position(), self.time);
+            // Stalled against the obstacle: no translation, the pivot goes on.
+            self.pose = self.pose.integrate(0.0, w, dt_s);
+            self.twist = Twist::new(0.0, w);
+            self.collisions
+                .contact(true, self.pose.position(), self.time);
             return false;
         }
         self.collisions.note_clearance(clearance);
@@ -214,7 +127,25 @@ impl<B: BaseDynamics> Robot<B> {
         self.collisions.contact(still, next.position(), self.time);
         self.distance += (next.position() - self.pose.position()).norm();
         self.pose = next;
+        self.twist = Twist::new(v, w);
         true
+    }
+
+    /// The twist actually driven over the last step (what wheel odometry measures: zero
+    /// forward speed while stalled against an obstacle).
+    pub fn twist(&self) -> Twist {
+        self.twist
+    }
+
+    /// The base controller's output now (the wheel servos' set point).
+    pub fn output(&self) -> Twist {
+        let s = self.base.status();
+        Twist::new(s.speed_m_per_s, s.turn_rate_rad_per_s)
+    }
+
+    /// Whether the watchdog has stopped (or is stopping) the base.
+    pub fn watchdog_stopped(&self) -> bool {
+        self.base.status().mode == BaseMode::WatchdogStop
     }
 
     /// Distance driven, metres.

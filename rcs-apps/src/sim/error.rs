@@ -65,4 +65,7 @@ pub enum SimError {
     /// The vision pipeline reported an error.
     #[error("vision: {0}")]
     Vision(String),
+    /// The base controller (rcs-motion) reported an error.
+    #[error("base: {0}")]
+    Motion(String),
 }

@@ -7,9 +7,8 @@
 //!   ray per (sub)column against the floor plan ([`Camera`], [`CameraParams`]).
 //! - [`collision`]: the robot's circular footprint against the obstacles: exact overlap
 //!   tests, clearance, collision events ([`CollisionMonitor`]).
-//! - [`base`]: a simple differential-drive model with acceleration limits behind the
-//!   [`BaseDynamics`] trait (rcs-motion's base model plugs in through the same trait), and
-//!   [`Robot`], which integrates the pose and stops the robot at contact.
+//! - [`base`]: [`Robot`], which drives the pose by rcs-motion's differential-drive base
+//!   controller (limits, acceleration ramps, watchdog) and stalls at contact.
 //! - [`picture`]: an RGB canvas for the run's pictures (`path.png`, `hazard.png`); [`png`]
 //!   writes it.
 //!
@@ -37,7 +36,7 @@ pub mod png;
 pub mod texture;
 pub mod world;
 
-pub use base::{BaseDynamics, BaseParams, Robot, SimpleBase, Twist};
+pub use base::{Robot, Twist, default_base_params};
 pub use camera::{Camera, CameraParams, true_flow_into};
 pub use collision::{CollisionEvent, CollisionMonitor};
 pub use error::SimError;
