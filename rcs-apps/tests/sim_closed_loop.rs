@@ -5,6 +5,9 @@
 //! `cargo test -p rcs-apps --release --test sim_closed_loop -- --ignored --nocapture`
 //! (`RCS_SIM_OUT=DIR` writes each run's `*-path.png` and `*-hazard.png`). They print the
 //! figures and assert the targets (0 collisions, distance >= 50% of nominal).
+//! `RCS_SIM_TRACE=1` prints the last seconds before the first collision; `RCS_SIM_DIAG=1`
+//! prints how far the footprint could truly have gone on at each stop (ground truth for
+//! judging false alarms: the behaviour never sees it).
 
 use rcs_apps::indoor::{
     AvoidParams, CamusDivergence, ClosedLoop, DivergenceSource, HarnessParams, RunSummary,
