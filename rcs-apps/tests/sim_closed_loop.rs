@@ -18,9 +18,11 @@ use rcs_apps::sim::{
     png,
 };
 
-/// `RCS_SIM_SET="avoid.KEY=VALUE,vision.KEY=VALUE"` overrides parameters (for tuning).
-fn overrides() -> (AvoidParams, VisionParams) {
+/// `RCS_SIM_SET="avoid.KEY=VALUE,vision.KEY=VALUE,camera.KEY=VALUE"` overrides parameters
+/// (for tuning).
+fn overrides() -> (AvoidParams, VisionParams, CameraParams) {
     let mut avoid = AvoidParams::default();
+    let mut camera = CameraParams::default();
     let mut vision = VisionParams {
         frame_hz: HarnessParams::default().camera_hz,
         ..VisionParams::default()
@@ -31,20 +33,21 @@ fn overrides() -> (AvoidParams, VisionParams) {
             match k.trim().split_once('.') {
                 Some(("avoid", k)) => avoid.set(k, v).unwrap(),
                 Some(("vision", k)) => vision.set(k, v).unwrap(),
-                _ => panic!("RCS_SIM_SET: {kv}: use avoid.KEY=V or vision.KEY=V"),
+                Some(("camera", k)) => camera.set(k, v).unwrap(),
+                _ => panic!("RCS_SIM_SET: {kv}: use avoid.KEY=V, vision.KEY=V or camera.KEY=V"),
             }
         }
     }
-    (avoid, vision)
+    (avoid, vision, camera)
 }
 
 fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     let harness = HarnessParams::default();
-    let (avoid, vision) = overrides();
+    let (avoid, vision, camera) = overrides();
     let mut lp = ClosedLoop::new(
         world,
         default_base_params(),
-        CameraParams::default(),
+        camera,
         CamusDivergence::new(vision).unwrap(),
         avoid,
         harness,
