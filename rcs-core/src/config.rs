@@ -1122,8 +1122,13 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
         let node_id = crate::node::NodeId(id as u32);
         let name: Arc<str> = b.name.as_str().into();
         let seed = node_seed(config.seed, &b.name);
+        let node_period = levels_rt
+            .get(&b.level)
+            .map_or_else(|| b.level.default_period(), |l| l.period)
+            .times(b.every);
         let mut ports = Ports {
             node: node_id,
+            period: node_period,
             node_name: name.clone(),
             decls: &b.decl.ports,
             bound: &bound,

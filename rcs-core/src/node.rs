@@ -464,6 +464,7 @@ pub(crate) enum Bound {
 /// The wired ports of one node, given to its `configure` hook.
 pub struct Ports<'a> {
     pub(crate) node: NodeId,
+    pub(crate) period: Period,
     pub(crate) node_name: Arc<str>,
     pub(crate) decls: &'a [PortDecl],
     pub(crate) bound: &'a [Bound],
@@ -626,6 +627,13 @@ impl Ports<'_> {
     /// The node's name.
     pub fn node_name(&self) -> &str {
         &self.node_name
+    }
+
+    /// The node's cycle period: its level's period times its `every` (what
+    /// [`Context::period`] will say in every cycle), for nodes that check or pre-compute
+    /// with it at configure time.
+    pub fn period(&self) -> Period {
+        self.period
     }
 }
 

@@ -6,7 +6,16 @@
 //! [`VelocityCommand`]s and reports odometry. Implement these traits to plug in hardware;
 //! the BG nodes use only the traits.
 //!
-//! The simulated drivers advance when the simulator calls `advance(dt_s)`.
+//! The simulated drivers advance when the simulator calls `advance(dt_s)`, or, for the
+//! head, when the `head_servo` node calls [`HeadDriver::advance_cycles`] once per cycle.
+//!
+//! # Plugging in a real head
+//! Implement [`HeadDriver`] for your controller: `command` forwards the move (or PVT
+//! segments) to it, `reference_state` returns the controller's commanded state (the
+//! start of the next plan), `read` returns encoder angles, velocity estimates and
+//! following errors. Leave [`HeadDriver::advance_cycles`] at its default (a real
+//! controller servos on its own clock). Then register a node kind that uses it with
+//! `rcs_motion::nodes::head_servo_with` (see the `nodes` module).
 
 use crate::axis::{HEAD_AXES, HeadLimits};
 use crate::base::{BaseParams, BaseState, Pose2, SimBase, VelocityCommand};
@@ -23,6 +32,8 @@ pub struct HeadReading {
     pub time_s: f64,
     /// Encoder angles.
     pub angles: HeadAngles,
+    /// The controller's velocity estimate per axis, from the encoder (rad/s).
+    pub velocity_rad_per_s: [f64; HEAD_AXES],
     /// Following error per axis (reference minus encoder, rad).
     pub following_error: [f64; HEAD_AXES],
     /// Whether the current command's motion is still running.
@@ -50,6 +61,23 @@ pub trait HeadDriver {
     /// # Errors
     /// A communication failure.
     fn read(&mut self) -> Result<HeadReading>;
+
+    /// The controller's servo period (s); the `head_servo` node's period must be a whole
+    /// multiple of it. Default: the PMAC's 2 kHz ([`crate::servo::SERVO_RATE_HZ`]).
+    fn servo_period_s(&self) -> f64 {
+        1.0 / crate::servo::SERVO_RATE_HZ
+    }
+
+    /// Lets `n` servo periods of controller time pass. A simulated controller runs `n`
+    /// servo cycles here; a real one, whose servo loop runs on its own clock, does
+    /// nothing (the default). Called by the `head_servo` node once per cycle.
+    ///
+    /// # Errors
+    /// A communication failure.
+    fn advance_cycles(&mut self, n: u32) -> Result<()> {
+        let _ = n;
+        Ok(())
+    }
 }
 
 /// What a base reports.
@@ -123,12 +151,18 @@ impl SimHeadDriver {
         } else {
             0
         };
+        self.run_cycles(n);
+        n
+    }
+
+    /// Runs `n` servo cycles, each toward the command's reference at the cycle's end.
+    fn run_cycles(&mut self, n: usize) {
+        let period = self.head.period_s();
         for _ in 0..n {
             let t = self.head.time_s() + period;
             let r = self.command.sample(t);
             self.head.step(&r);
         }
-        n
     }
 
     /// The simulated head (true angles for rendering, servo statistics).
@@ -161,9 +195,19 @@ impl HeadDriver for SimHeadDriver {
         Ok(HeadReading {
             time_s: self.head.time_s(),
             angles: self.head.measured_angles(),
+            velocity_rad_per_s: std::array::from_fn(|i| last[i].estimated_velocity),
             following_error: std::array::from_fn(|i| last[i].following_error),
             moving: self.head.time_s() < self.command.end_time_s(),
         })
+    }
+
+    fn servo_period_s(&self) -> f64 {
+        self.head.period_s()
+    }
+
+    fn advance_cycles(&mut self, n: u32) -> Result<()> {
+        self.run_cycles(n as usize);
+        Ok(())
     }
 }
 

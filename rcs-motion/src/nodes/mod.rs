@@ -12,17 +12,31 @@
 //!
 //! | kind | level | command in | ports (entry types) | params |
 //! |---|---|---|---|---|
-//! | `head_servo` | servo (2 kHz) | [`HeadMove`] | writes `state` ([`HeadState`]) | `limits: HeadLimits = trc()`, `profile: ProfileKind = SCurve`, `initial_rad: [f64; 4] = 0` |
+//! | `head_servo` | servo (a whole multiple of 0.5 ms) | [`HeadMove`] | writes `state` ([`HeadState`]: measured angles, velocity estimates, tracking error) | [`HeadServoParams`]: `limits = trc()`, `profile = SCurve`, `initial_rad = 0`, `driver = Sim`, in-position `settle_tolerance_rad` (2 counts) and `settle_time_s` (10 ms), `settle_timeout_s = 1`, `limit_margin_rad` (0.1 deg) |
 //! | `gaze` | prim | [`GazeCommand`] | command out `head` ([`HeadMove`]), reads `head_state` ([`HeadState`]); with `use_base: true` also reads `base` ([`BaseState`]) | `limits: HeadLimits = trc()`, `use_base: bool = false`, `tolerance_rad: f64 = 1e-3` |
 //! | `base` | prim (any) | [`BaseCommand`] | writes `state` ([`BaseState`]) | [`BaseParams`]: speed and acceleration limits, `command_period_s = 1/3`, `watchdog_s = 1.0`, initial pose |
 //!
 //! # Behaviour
-//! - **`head_servo`**: each new [`HeadMove`] is planned as a synchronized time-optimal
-//!   move of the four axes (pan, tilt, left and right vergence) from the current state
-//!   (moving or not) with [`plan_synchronized_into`]; every cycle the trajectory set
-//!   point is sampled and the simulated axes follow it exactly, positions quantized to
-//!   the encoder resolution. Status: `Executing` while moving (progress by time),
-//!   `Done` at the end; a target outside the soft limits is `Error` and the head holds.
+//! - **`head_servo`**: drives a head controller through the [`HeadDriver`] trait; the
+//!   built-in `driver: Sim` is [`SimHeadDriver`], the 2 kHz servo simulation
+//!   ([`crate::servo::SimHead`]: motor model, quantized encoder, PID with velocity and
+//!   acceleration feedforward). Each new [`HeadMove`] is planned as a synchronized
+//!   time-optimal move of the four axes (pan, tilt, left and right vergence) from the
+//!   controller's reference state (moving or not) with [`plan_synchronized_into`], kept
+//!   `limit_margin_rad` inside the soft limits, and sent to the driver. Every node cycle
+//!   the driver runs as many servo cycles as the node's period spans (the period must be
+//!   a whole multiple of the servo period, else building the hierarchy fails), sampling
+//!   the trajectory at each; `state` is written from the *measured* encoder angles, the
+//!   controller's velocity estimates and the tracking error. Status echoes the serial:
+//!   `Received`, `Executing` (progress by time, 0.99 while settling), `Done` once the
+//!   trajectory has ended and every axis has been within `settle_tolerance_rad` of its
+//!   target for `settle_time_s` (the PMAC's in-position bit), `Error` for a target
+//!   outside the soft limits (the controller keeps its previous command) or a head not in
+//!   position `settle_timeout_s` after the trajectory's end.
+//!
+//!   **Your own head**: implement [`HeadDriver`] (see [`crate::driver`]) and register a
+//!   kind built by [`head_servo_with`], whose closure makes the driver from the node's
+//!   [`HeadServoParams`]; or build a [`HeadServoNode`] with [`HeadServoNode::new`].
 //! - **`gaze`**: `Saccade` sends one [`HeadMove`] and is `Done` when the head reports
 //!   `Done` for it; `Pursuit` moves the gaze at a rate (a new head target each cycle,
 //!   `Executing`); `Stabilize` keeps the pan at a world heading against the base's
@@ -36,9 +50,6 @@
 //!   brakes to a stop and reports `Error("watchdog ...")` for the last serial; a new
 //!   command clears the watchdog.
 //!
-//! The servo "simulation" is kinematic: the axes track the set point exactly (no
-//! motor dynamics); rcs-motion has no axis plant model yet. The base model lives here
-//! because rcs-motion has no base module yet.
 
 use std::sync::Arc;
 
@@ -50,8 +61,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::axis::{AxisLimits, HEAD_AXES, HeadLimits};
 use crate::base;
+use crate::driver::{HeadDriver, SimHeadDriver};
+use crate::gaze::HeadCommand;
+use crate::kinematics::HeadAngles;
 use crate::trajectory::{
-    AxisState, MotionSample, ProfileKind, SyncMove, plan_synchronized, plan_synchronized_into,
+    AxisState, ProfileKind, SyncMove, plan_synchronized, plan_synchronized_into,
 };
 
 /// Kind name of the head servo node.
@@ -90,19 +104,31 @@ pub struct HeadMove {
     pub target_rad: [f64; HEAD_AXES],
 }
 
-/// The head's state, written by `head_servo` every cycle.
+/// The head's state as its controller measures it, written by `head_servo` every cycle.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct HeadState {
-    /// Encoder positions (rad): pan, tilt, left vergence, right vergence.
+    /// Encoder positions (rad, whole counts): pan, tilt, left vergence, right vergence.
     pub position_rad: [f64; HEAD_AXES],
-    /// Velocities (rad/s).
+    /// The controller's velocity estimates from the encoder (rad/s).
     pub velocity_rad_s: [f64; HEAD_AXES],
-    /// `true` while a move is under way.
+    /// Tracking (following) error: trajectory reference minus encoder reading (rad).
+    pub tracking_error_rad: [f64; HEAD_AXES],
+    /// `true` while the trajectory runs or the head has not yet settled at its target.
     pub moving: bool,
 }
 
+/// Which built-in head driver the `head_servo` kind drives. Real hardware comes in
+/// through [`head_servo_with`] instead.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[non_exhaustive]
+pub enum HeadDriverKind {
+    /// [`SimHeadDriver`]: the 2 kHz servo simulation ([`crate::servo::SimHead`]).
+    #[default]
+    Sim,
+}
+
 /// Parameters of the `head_servo` kind.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HeadServoParams {
     /// Limits of the axes (default: the TRC BiSight head).
@@ -111,16 +137,100 @@ pub struct HeadServoParams {
     pub profile: ProfileKind,
     /// Positions at start (rad).
     pub initial_rad: [f64; HEAD_AXES],
+    /// The driver (default: the servo simulation).
+    pub driver: HeadDriverKind,
+    /// In position: every axis's encoder within this of its target (rad; default two
+    /// counts of the TRC's 1 arc-minute encoder).
+    pub settle_tolerance_rad: f64,
+    /// In position: within `settle_tolerance_rad` for this long after the trajectory's
+    /// end (s; the PMAC's in-position dwell). Checked at the node's cycles.
+    pub settle_time_s: f64,
+    /// A head not in position this long after its trajectory ended reports `Error` (s).
+    pub settle_timeout_s: f64,
+    /// The trajectory stays this far inside the soft limits (rad; default 0.1 deg, six
+    /// encoder counts), so that the servo's following error cannot carry the head past
+    /// them when the reference turns at a limit. A target inside the soft limits but
+    /// within the margin is planned to the margin's edge; one outside them is an error.
+    pub limit_margin_rad: f64,
 }
 
-/// The `head_servo` node: the head's axes following trajectory set points.
+impl Default for HeadServoParams {
+    fn default() -> Self {
+        HeadServoParams {
+            limits: HeadLimits::trc(),
+            profile: ProfileKind::default(),
+            initial_rad: [0.0; HEAD_AXES],
+            driver: HeadDriverKind::Sim,
+            settle_tolerance_rad: 2.0 * crate::axis::deg(1.0 / 60.0),
+            settle_time_s: 0.01,
+            settle_timeout_s: 1.0,
+            limit_margin_rad: crate::axis::deg(0.1),
+        }
+    }
+}
+
+impl HeadServoParams {
+    /// Checks every field.
+    ///
+    /// # Errors
+    /// A message naming the first bad field.
+    pub fn validate(&self) -> Result<(), NodeError> {
+        self.limits
+            .validate()
+            .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: {e}")))?;
+        for (name, v) in [
+            ("settle_tolerance_rad", self.settle_tolerance_rad),
+            ("settle_time_s", self.settle_time_s),
+            ("settle_timeout_s", self.settle_timeout_s),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(NodeError::new(format!(
+                    "{HEAD_SERVO}: {name} = {v} must be positive and finite"
+                )));
+            }
+        }
+        let m = self.limit_margin_rad;
+        let narrowest = self
+            .limits
+            .axes()
+            .iter()
+            .map(|l| l.max_position_rad - l.min_position_rad)
+            .fold(f64::INFINITY, f64::min);
+        if !(m >= 0.0 && 4.0 * m < narrowest) {
+            return Err(NodeError::new(format!(
+                "{HEAD_SERVO}: limit_margin_rad = {m} must be >= 0 and below a quarter of \
+                 the narrowest axis range ({narrowest} rad)"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A head driver the `head_servo` node can own.
+pub type BoxedHeadDriver = Box<dyn HeadDriver + Send>;
+
+/// The `head_servo` node: drives a head controller ([`HeadDriver`]) from latest-value
+/// [`HeadMove`] commands and writes the measured state.
 pub struct HeadServoNode {
     params: HeadServoParams,
     axes: [AxisLimits; HEAD_AXES],
+    /// `axes` narrowed by `limit_margin_rad`: the trajectory's range.
+    band: [AxisLimits; HEAD_AXES],
+    driver: BoxedHeadDriver,
     plan: SyncMove<HEAD_AXES>,
-    t0: f64,
-    samples: [MotionSample; HEAD_AXES],
-    moving: bool,
+    target: [f64; HEAD_AXES],
+    /// Controller time at which the current move started and its duration (s).
+    move_start_s: f64,
+    move_duration_s: f64,
+    /// Servo cycles per node cycle, and servo cycles run since `start` at `t0`.
+    cycles_per_period: u32,
+    servo_period_ns: u64,
+    cycles_run: u64,
+    t0: HierarchyTime,
+    /// A command is being executed and not yet `Done` (or `Error`).
+    active: bool,
+    /// Controller time since which the head has been in the position band (s).
+    in_band_since: Option<f64>,
     reported: f32,
     input: Option<CommandInput<HeadMove>>,
     state: Option<Writer<HeadState>>,
@@ -128,123 +238,282 @@ pub struct HeadServoNode {
 
 fn head_servo(params: &Params) -> Result<NodeDecl, NodeError> {
     let p: HeadServoParams = params.parse()?;
-    Ok(NodeDecl::bg(HeadServoNode::new(p)?)
+    let driver: BoxedHeadDriver = match p.driver {
+        HeadDriverKind::Sim => Box::new(
+            SimHeadDriver::new(p.limits.clone(), HeadAngles::from_array(p.initial_rad))
+                .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: initial_rad: {e}")))?,
+        ),
+    };
+    head_servo_decl(p, driver)
+}
+
+fn head_servo_decl(p: HeadServoParams, driver: BoxedHeadDriver) -> Result<NodeDecl, NodeError> {
+    Ok(NodeDecl::bg(HeadServoNode::new(p, driver)?)
         .accepts::<HeadMove>()
         .writes::<HeadState>("state"))
 }
 
-fn hold_plan(
-    axes: &[AxisLimits; HEAD_AXES],
-    at: &[f64; HEAD_AXES],
-) -> Result<SyncMove<4>, NodeError> {
-    let start = at.map(AxisState::at_rest);
-    plan_synchronized(axes, ProfileKind::Trapezoidal, &start, at)
-        .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: {e}")))
+/// A node-kind constructor like `head_servo`'s, with the head driver made by
+/// `make_driver` from the node's parameters (the `driver` field is then not used):
+/// how a user drives a real head.
+///
+/// ```
+/// use rcs_motion::driver::SimHeadDriver;
+/// use rcs_motion::kinematics::HeadAngles;
+/// use rcs_motion::nodes::{BoxedHeadDriver, head_servo_with};
+///
+/// let mut registry = rcs_core::Registry::with_builtins();
+/// // A real controller would connect here; the simulated one stands in.
+/// registry
+///     .register(
+///         "my_head",
+///         head_servo_with(|p| {
+///             let d = SimHeadDriver::new(p.limits.clone(), HeadAngles::from_array(p.initial_rad))
+///                 .map_err(|e| rcs_core::NodeError::new(e.to_string()))?;
+///             Ok(Box::new(d) as BoxedHeadDriver)
+///         }),
+///     )
+///     .unwrap();
+/// assert!(registry.contains("my_head"));
+/// ```
+pub fn head_servo_with<F>(
+    make_driver: F,
+) -> impl Fn(&Params) -> Result<NodeDecl, NodeError> + Send + Sync + 'static
+where
+    F: Fn(&HeadServoParams) -> Result<BoxedHeadDriver, NodeError> + Send + Sync + 'static,
+{
+    move |params: &Params| {
+        let p: HeadServoParams = params.parse()?;
+        let driver = make_driver(&p)?;
+        head_servo_decl(p, driver)
+    }
+}
+
+fn max_abs_diff(a: &[f64; HEAD_AXES], b: &[f64; HEAD_AXES]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 impl HeadServoNode {
-    /// A node with validated parameters.
+    /// A node driving `driver`, with validated parameters.
     ///
     /// # Errors
-    /// When the limits are invalid or the initial positions outside them.
-    pub fn new(params: HeadServoParams) -> Result<Self, NodeError> {
-        params
-            .limits
-            .validate()
-            .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: {e}")))?;
+    /// When the parameters are invalid or the initial positions outside the limits.
+    pub fn new(params: HeadServoParams, driver: BoxedHeadDriver) -> Result<Self, NodeError> {
+        params.validate()?;
         let axes = params.limits.axes();
-        let plan = hold_plan(&axes, &params.initial_rad)?;
+        for (l, &p) in axes.iter().zip(&params.initial_rad) {
+            l.check_target(p)
+                .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: initial_rad: {e}")))?;
+        }
+        let start = params.initial_rad.map(AxisState::at_rest);
+        let plan = plan_synchronized(&axes, ProfileKind::Trapezoidal, &start, &params.initial_rad)
+            .map_err(|e| NodeError::new(format!("{HEAD_SERVO}: {e}")))?;
+        let m = params.limit_margin_rad;
+        let band = axes.clone().map(|mut l| {
+            l.min_position_rad += m;
+            l.max_position_rad -= m;
+            l
+        });
         Ok(HeadServoNode {
             axes,
+            band,
+            driver,
             plan,
-            t0: 0.0,
-            samples: [MotionSample::default(); HEAD_AXES],
-            moving: false,
+            target: params.initial_rad,
+            move_start_s: 0.0,
+            move_duration_s: 0.0,
+            cycles_per_period: 1,
+            servo_period_ns: 500_000,
+            cycles_run: 0,
+            t0: HierarchyTime(0),
+            active: false,
+            in_band_since: None,
             reported: -1.0,
             input: None,
             state: None,
             params,
         })
     }
+
+    /// The driver (for a simulation's true angles or statistics).
+    pub fn driver(&self) -> &(dyn HeadDriver + Send) {
+        self.driver.as_ref()
+    }
+
+    fn driver_error(e: crate::MotionError) -> NodeError {
+        NodeError::new(format!("{HEAD_SERVO}: driver: {e}"))
+    }
+
+    /// A new command: plan from the controller's reference state and send the move.
+    fn accept(&mut self, now: HierarchyTime, target: [f64; HEAD_AXES], time_s: f64) {
+        let start = self.driver.reference_state();
+        // Outside the soft limits: refused. Inside: into the band. A start outside the
+        // band (a head parked at a limit) is planned with the soft limits themselves.
+        let checked = self
+            .axes
+            .iter()
+            .zip(&target)
+            .try_for_each(|(l, &t)| l.check_target(t));
+        let target: [f64; HEAD_AXES] = std::array::from_fn(|i| {
+            let b = &self.band[i];
+            target[i].clamp(b.min_position_rad, b.max_position_rad)
+        });
+        let limits: [&AxisLimits; HEAD_AXES] = std::array::from_fn(|i| {
+            let b = &self.band[i];
+            if b.contains(start[i].position) {
+                b
+            } else {
+                &self.axes[i]
+            }
+        });
+        let planned = checked
+            .and_then(|()| {
+                plan_synchronized_into(
+                    &limits,
+                    self.params.profile,
+                    &start,
+                    &target,
+                    &mut self.plan,
+                )
+            })
+            .and_then(|()| {
+                self.driver.command(&HeadCommand::Move {
+                    start_time_s: time_s,
+                    motion: self.plan,
+                })
+            });
+        let Some(input) = self.input.as_mut() else {
+            return;
+        };
+        match planned {
+            Ok(()) => {
+                self.target = target;
+                self.move_start_s = time_s;
+                self.move_duration_s = self.plan.duration();
+                self.active = true;
+                self.in_band_since = None;
+                self.reported = -1.0;
+                input.report(now, StatusState::Received, 0.0);
+            }
+            Err(e) => {
+                // Refused: the controller keeps its previous command (at rest: it holds).
+                self.active = false;
+                input.report(now, StatusState::Error(Arc::from(e.to_string())), 0.0);
+            }
+        }
+    }
 }
 
 impl BehaviorGeneration for HeadServoNode {
     fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+        let period_ns = ports.period().as_nanos();
+        let servo_s = self.driver.servo_period_s();
+        let servo_ns = (servo_s * 1e9).round();
+        let n = (period_ns as f64 / servo_ns).round();
+        if servo_ns.is_nan() || servo_ns < 1.0 || n < 1.0 || n * servo_ns != period_ns as f64 || n > 1e6 {
+            return Err(NodeError::new(format!(
+                "{HEAD_SERVO}: the node's period ({} ms: the Servo level's `period_ms` or \
+                 `rate_hz` times the node's `every`) must be a whole multiple of the \
+                 controller's servo period ({} ms)",
+                period_ns as f64 * 1e-6,
+                servo_ns * 1e-6
+            )));
+        }
+        self.cycles_per_period = n as u32;
+        self.servo_period_ns = servo_ns as u64;
         self.input = Some(ports.command_input()?);
         self.state = Some(ports.writer("state")?);
         Ok(())
     }
 
     fn start(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
-        self.plan = hold_plan(&self.axes, &self.params.initial_rad)?;
-        self.t0 = secs(ctx.now());
-        self.moving = false;
-        self.plan.sample_into(0.0, &mut self.samples);
+        // The head stays where it physically is (a restart does not move it).
+        self.t0 = ctx.now();
+        self.cycles_run = 0;
+        self.active = false;
         Ok(())
     }
 
     fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
-        let now = secs(ctx.now());
-        let input = self.input.as_mut().ok_or_else(missing)?;
-        if let Some(cmd) = input.read_new() {
-            let target = cmd.value.target_rad;
-            drop(cmd);
-            let start = self.samples.map(|s| s.state());
-            match plan_synchronized_into(
-                &self.axes,
-                self.params.profile,
-                &start,
-                &target,
-                &mut self.plan,
-            ) {
-                Ok(()) => {
-                    self.t0 = now;
-                    self.moving = true;
-                    self.reported = -1.0;
-                    input.report(ctx.now(), StatusState::Received, 0.0);
-                }
-                Err(e) => {
-                    // Hold where the head is (the failed plan left `plan` unspecified).
-                    let here = self.samples.map(|s| s.position);
-                    self.plan = hold_plan(&self.axes, &here)?;
-                    self.t0 = now;
-                    self.moving = false;
-                    input.report(ctx.now(), StatusState::Error(Arc::from(e.to_string())), 0.0);
-                }
-            }
+        let now = ctx.now();
+        // Catch the controller up over cycles the executor skipped (none normally).
+        let due = now.as_nanos().saturating_sub(self.t0.as_nanos()) / self.servo_period_ns;
+        if due > self.cycles_run {
+            let lag = u32::try_from(due - self.cycles_run).unwrap_or(u32::MAX);
+            self.driver
+                .advance_cycles(lag)
+                .map_err(Self::driver_error)?;
+            self.cycles_run += u64::from(lag);
         }
-        let t = now - self.t0;
-        self.plan.sample_into(t, &mut self.samples);
-        let duration = self.plan.duration();
-        if self.moving {
-            if t >= duration {
-                self.moving = false;
-                input.report(ctx.now(), StatusState::Done, 1.0);
-            } else {
-                // Reported in steps of 1% (a status report allocates a small record).
-                let progress = if duration > 0.0 { t / duration } else { 1.0 } as f32;
-                if progress - self.reported >= 0.01 || self.reported < 0.0 {
-                    self.reported = progress;
-                    input.report(ctx.now(), StatusState::Executing, progress);
-                }
-            }
-        }
-        let mut state = HeadState {
-            moving: self.moving,
-            ..HeadState::default()
-        };
-        for (i, s) in self.samples.iter().enumerate() {
-            state.position_rad[i] = self.axes[i].quantize(s.position);
-            state.velocity_rad_s[i] = s.velocity;
-        }
-        self.state
+        let reading = self.driver.read().map_err(Self::driver_error)?;
+        let new = self
+            .input
             .as_mut()
             .ok_or_else(missing)?
-            .write(ctx.now(), state);
+            .read_new()
+            .map(|c| c.value.target_rad);
+        if let Some(target) = new {
+            self.accept(now, target, reading.time_s);
+        }
+        let position = reading.angles.to_array();
+        let in_band = !reading.moving
+            && max_abs_diff(&position, &self.target) <= self.params.settle_tolerance_rad;
+        self.in_band_since = match (in_band, self.in_band_since) {
+            (false, _) => None,
+            (true, None) => Some(reading.time_s),
+            (true, since) => since,
+        };
+        let settled = self
+            .in_band_since
+            .is_some_and(|t| reading.time_s - t >= self.params.settle_time_s - 1e-9);
+        if self.active && new.is_none() {
+            let input = self.input.as_mut().ok_or_else(missing)?;
+            let elapsed = reading.time_s - self.move_start_s;
+            if settled {
+                self.active = false;
+                input.report(now, StatusState::Done, 1.0);
+            } else if elapsed > self.move_duration_s + self.params.settle_timeout_s {
+                self.active = false;
+                input.report(
+                    now,
+                    StatusState::Error(Arc::from(
+                        "head_servo: not in position within settle_timeout_s",
+                    )),
+                    0.99,
+                );
+            } else {
+                // Reported in steps of 1% (a status report allocates a small record);
+                // 0.99 while settling after the trajectory's end.
+                let d = self.move_duration_s;
+                let progress = if d > 0.0 {
+                    (elapsed / d).min(0.99)
+                } else {
+                    0.99
+                } as f32;
+                if progress - self.reported >= 0.01 || self.reported < 0.0 {
+                    self.reported = progress;
+                    input.report(now, StatusState::Executing, progress);
+                }
+            }
+        }
+        let state = HeadState {
+            position_rad: position,
+            velocity_rad_s: reading.velocity_rad_per_s,
+            tracking_error_rad: reading.following_error,
+            moving: reading.moving || self.active,
+        };
+        self.state.as_mut().ok_or_else(missing)?.write(now, state);
+        // The controller runs the node's period: the command takes effect from `now`.
+        self.driver
+            .advance_cycles(self.cycles_per_period)
+            .map_err(Self::driver_error)?;
+        self.cycles_run += u64::from(self.cycles_per_period);
         Ok(())
     }
 }
-
 // ---------------------------------------------------------------------------------
 // gaze
 
