@@ -152,6 +152,54 @@ fn sleep_until(deadline: Instant, spin: Duration) {
     }
 }
 
+/// Where a level goes after cycle `k` overran, ending at hierarchy time `done_ns`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct AfterOverrun {
+    /// The next cycle to run.
+    next: u64,
+    /// Deadlines passed over (counted in [`LevelStats::skipped`](crate::diag::LevelStats)).
+    skipped: u64,
+    /// The level halts.
+    halt: bool,
+}
+
+/// The overrun accounting, as a pure function of the policy, the overrun cycle `k`, the
+/// hierarchy time the cycle ended (`done_ns`), the `period` and `end_k`, the first cycle
+/// at or after the end of the run.
+///
+/// Invariant: with `Skip`, `cycles + skipped` counts every deadline of the run exactly
+/// once (only deadlines before the end are skipped: a slow last cycle skips none beyond
+/// the end); with `CatchUp`, nothing is skipped.
+fn after_overrun(
+    policy: OverrunPolicy,
+    k: u64,
+    done_ns: u64,
+    period: u64,
+    end_k: u64,
+) -> AfterOverrun {
+    match policy {
+        OverrunPolicy::CatchUp => AfterOverrun {
+            next: k + 1,
+            skipped: 0,
+            halt: false,
+        },
+        OverrunPolicy::Skip => {
+            // The first deadline still ahead, but none past the end of the run.
+            let next = done_ns.div_ceil(period).max(k + 1).min(end_k.max(k + 1));
+            AfterOverrun {
+                next,
+                skipped: next - k - 1,
+                halt: false,
+            }
+        }
+        OverrunPolicy::Fault => AfterOverrun {
+            next: k + 1,
+            skipped: 0,
+            halt: true,
+        },
+    }
+}
+
 fn run_level(
     level: &mut LevelRt,
     t0: Instant,
@@ -161,16 +209,17 @@ fn run_level(
     stop: &StopHandle,
 ) {
     let period = level.period.as_nanos();
-    // first cycle index at or after the start time
+    // first cycle index at or after the start time, and at or after the end
     let mut k = start_ns.div_ceil(period);
+    let end_k = end_ns.div_ceil(period);
     loop {
         if stop.is_stopped() || shared.safe_stop.load(Ordering::Acquire) || level.halted {
             break;
         }
-        let nominal = k * period;
-        if nominal >= end_ns {
+        if k >= end_k {
             break;
         }
+        let nominal = k * period;
         let deadline = t0 + Duration::from_nanos(nominal - start_ns);
         sleep_until(deadline, level.spin);
         let started = Instant::now();
@@ -188,22 +237,104 @@ fn run_level(
             continue;
         }
         level.stats.overruns += 1;
-        match level.overrun {
-            OverrunPolicy::CatchUp => k += 1,
-            OverrunPolicy::Skip => {
-                let behind = (done - t0).as_nanos() as u64 + start_ns;
-                let next = behind.div_ceil(period).max(k + 1);
-                level.stats.skipped += next - k - 1;
-                k = next;
-            }
-            OverrunPolicy::Fault => {
-                level.halted = true;
-                let _ = shared.events.push(SystemEvent {
-                    time: HierarchyTime(nominal),
-                    node: level.level.name().into(),
-                    kind: SystemEventKind::Overrun,
-                });
-            }
+        let done_ns = start_ns.saturating_add(done.saturating_duration_since(t0).as_nanos() as u64);
+        let after = after_overrun(level.overrun, k, done_ns, period, end_k);
+        level.stats.skipped += after.skipped;
+        k = after.next;
+        if after.halt {
+            level.halted = true;
+            let _ = shared.events.push(SystemEvent {
+                time: HierarchyTime(nominal),
+                node: level.level.name().into(),
+                kind: SystemEventKind::Overrun,
+            });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{
+        Context, HierarchyConfig, Level, LevelConfig, NodeConfig, NodeDecl, NodeError, PeriodSpec,
+        Registry, SensoryProcessing,
+    };
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn skip_counts_only_deadlines_before_the_end() {
+        // Cycle 98 of 100 (1 ms) ends at 104.5 ms: only deadline 99 is skipped.
+        let a = after_overrun(OverrunPolicy::Skip, 98, 104 * MS + MS / 2, MS, 100);
+        assert_eq!((a.next, a.skipped, a.halt), (100, 1, false));
+        // Mid-run: cycle 10 ends at 13.2 ms: 11, 12 and 13 are skipped, 14 runs.
+        let a = after_overrun(OverrunPolicy::Skip, 10, 13 * MS + MS / 5, MS, 100);
+        assert_eq!((a.next, a.skipped), (14, 3));
+        // Ending exactly on a deadline: that deadline is still ahead (runs, late).
+        let a = after_overrun(OverrunPolicy::Skip, 10, 12 * MS, MS, 100);
+        assert_eq!((a.next, a.skipped), (12, 1));
+        // The last cycle overruns: nothing beyond the end is skipped.
+        let a = after_overrun(OverrunPolicy::Skip, 99, 150 * MS, MS, 100);
+        assert_eq!((a.next, a.skipped), (100, 0));
+        // CatchUp runs everything; Fault halts.
+        let a = after_overrun(OverrunPolicy::CatchUp, 10, 13 * MS, MS, 100);
+        assert_eq!((a.next, a.skipped, a.halt), (11, 0, false));
+        assert!(after_overrun(OverrunPolicy::Fault, 10, 13 * MS, MS, 100).halt);
+    }
+
+    /// Busy-waits `slow` of wall time in the cycles at the hierarchy times listed (ms;
+    /// wall clock: test only).
+    struct SlowAt {
+        at_ms: Vec<u64>,
+        slow: Duration,
+    }
+
+    impl SensoryProcessing for SlowAt {
+        fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+            if self.at_ms.contains(&(ctx.now().as_nanos() / MS)) {
+                let t = Instant::now();
+                while t.elapsed() < self.slow {
+                    std::hint::spin_loop();
+                }
+            }
+            Ok(())
+        }
+    }
+
+    fn slow_run(policy: OverrunPolicy, at_ms: Vec<u64>) -> crate::diag::Diagnostics {
+        let mut r = Registry::new();
+        r.register("slow", move |_p: &crate::Params| {
+            Ok(NodeDecl::sp(SlowAt {
+                at_ms: at_ms.clone(),
+                slow: Duration::from_millis(6),
+            }))
+        })
+        .unwrap();
+        let h = HierarchyConfig::new("slow")
+            .level_config(LevelConfig {
+                level: Level::Servo,
+                period: PeriodSpec::Millis(1.0),
+                overrun: policy,
+                spin: None,
+                loc: None,
+            })
+            .node(NodeConfig::kind("slow", "slow", Level::Servo))
+            .build(&r)
+            .unwrap();
+        let mut rt = RealTimeExecutor::new(h);
+        rt.run_for(Duration::from_millis(40)).unwrap().diagnostics
+    }
+
+    #[test]
+    fn an_injected_slow_cycle_is_accounted_for_under_each_policy() {
+        // A 6 ms cycle in the middle and one two cycles before the end of 40 x 1 ms.
+        let d = slow_run(OverrunPolicy::Skip, vec![10, 37]);
+        let l = &d.levels[0];
+        assert!(l.overruns >= 2, "{l:?}");
+        assert_eq!(l.cycles + l.skipped, 40, "{l:?}");
+        assert!(l.skipped >= 5 + 2, "{l:?}");
+        let d = slow_run(OverrunPolicy::CatchUp, vec![10, 37]);
+        let l = &d.levels[0];
+        assert_eq!((l.cycles, l.skipped), (40, 0), "{l:?}");
     }
 }
