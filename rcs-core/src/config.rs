@@ -84,8 +84,20 @@ pub struct LevelConfig {
     /// Final busy-wait before each real-time deadline (default 100 us for servo, 0
     /// above).
     pub spin: Option<Duration>,
+    /// Real-time thread set-up of this level (see [`crate::realtime`]).
+    pub thread: ThreadOptions,
     /// Where it is written.
     pub loc: Option<Loc>,
+}
+
+/// Real-time set-up of one level's thread in the real-time executor, each tried and
+/// reported (granted or refused), never a failure. None by default.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ThreadOptions {
+    /// `SCHED_FIFO` at this priority (1..=99; file field `rt_priority`).
+    pub rt_priority: Option<u8>,
+    /// Pin the thread to this CPU (0-based; file field `cpu`).
+    pub cpu: Option<usize>,
 }
 
 /// One blackboard entry's options as written (entries need not be listed: every wired
@@ -233,6 +245,9 @@ pub struct HierarchyConfig {
     pub links: Vec<LinkConfig>,
     /// Capacity of the system event queue (faults, restarts).
     pub event_capacity: usize,
+    /// Lock the process's memory (`mlockall`) when a real-time run starts (tried and
+    /// reported, see [`crate::realtime`]; file field `lock_memory`).
+    pub lock_memory: bool,
     /// The file it came from.
     pub file: Option<Arc<str>>,
     /// The file's text (kept for recorders' metadata).
@@ -259,6 +274,7 @@ impl HierarchyConfig {
             nodes: Vec::new(),
             links: Vec::new(),
             event_capacity: 256,
+            lock_memory: false,
             file: None,
             text: None,
             ignored_nodes: Vec::new(),
@@ -273,6 +289,7 @@ impl HierarchyConfig {
             period,
             overrun: OverrunPolicy::Skip,
             spin: None,
+            thread: ThreadOptions::default(),
             loc: None,
         });
         self
@@ -409,6 +426,7 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
                 period: PeriodSpec::Default,
                 overrun: OverrunPolicy::Skip,
                 spin: None,
+                thread: ThreadOptions::default(),
                 loc: None,
             })
             .collect();
@@ -425,6 +443,18 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
                 ),
             );
             continue;
+        }
+        if let Some(p) = lc.thread.rt_priority
+            && !(1..=crate::realtime::MAX_RT_PRIORITY).contains(&p)
+        {
+            errs.push(
+                lc.loc,
+                "bad-rt-priority",
+                format!(
+                    "level {}: `rt_priority` {p} is not a SCHED_FIFO priority; expected 1..=99",
+                    lc.level
+                ),
+            );
         }
         match period_of(lc.period, lc.level) {
             Ok(p) => {
@@ -1079,7 +1109,9 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
             } else {
                 Duration::ZERO
             });
-            (level, LevelRt::new(level, *period, lc.overrun, spin))
+            let mut l = LevelRt::new(level, *period, lc.overrun, spin);
+            l.thread = lc.thread;
+            (level, l)
         })
         .collect();
     let mut order: Vec<usize> = (0..built.len()).collect();
@@ -1195,6 +1227,8 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
         external_cmd,
         config.text,
     );
+    let mut h = h;
+    h.lock_memory = config.lock_memory;
     if let Ok(mut set) = h.external_entries.lock() {
         *set = external;
     }

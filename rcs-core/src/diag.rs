@@ -140,6 +140,9 @@ pub struct LevelDiag {
     pub halted: bool,
     /// Nodes at this level.
     pub nodes: usize,
+    /// Real-time thread set-up requested for this level and what the operating system
+    /// said (real-time runs only; empty when none was asked for).
+    pub realtime: Vec<crate::realtime::RtOutcome>,
 }
 
 /// A node's lifecycle state.

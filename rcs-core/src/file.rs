@@ -11,7 +11,7 @@
 //!     seed: 7,
 //!     fault_policy: RestartNode,            // HaltLevel | RestartNode | SafeStop
 //!     levels: [
-//!         (level: Servo, period_ms: 1.0, overrun: Skip, spin_us: 100),
+//!         (level: Servo, period_ms: 1.0, overrun: Skip, spin_us: 100, rt_priority: 80, cpu: 1),
 //!         (level: Prim, rate_hz: 20),       // or period_ns; none: the default period
 //!     ],
 //!     entries: [(name: "count", history: 8), (name: "ext", external: true)],
@@ -20,6 +20,7 @@
 //!         (name: "copy", kind: "relay_u64", level: Prim, every: 2, wires: {"in": "count", "out": "copy"}),
 //!     ],
 //!     links: [(from: "planner.out", to: "axis")],   // superior.port -> subordinate
+//!     lock_memory: true,                    // mlockall in real time (tried, reported)
 //! )
 //! ```
 
@@ -29,7 +30,7 @@ use std::time::Duration;
 
 use crate::config::{
     EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec,
+    OverrunPolicy, PeriodSpec, ThreadOptions,
 };
 use crate::error::{ConfigError, ConfigErrors, Error, Loc};
 use crate::hierarchy::Hierarchy;
@@ -618,6 +619,7 @@ pub fn parse_config(text: &str, file: Option<&str>) -> Result<HierarchyConfig, C
         "nodes",
         "links",
         "event_capacity",
+        "lock_memory",
     ];
     let Some(fields) = c.fields(&root, "the hierarchy", &top, &["Hierarchy"]) else {
         return Err(ConfigErrors(c.errs));
@@ -631,6 +633,7 @@ pub fn parse_config(text: &str, file: Option<&str>) -> Result<HierarchyConfig, C
             }
             "seed" => cfg.seed = c.uint(v, k).unwrap_or(0),
             "event_capacity" => cfg.event_capacity = c.uint(v, k).unwrap_or(256) as usize,
+            "lock_memory" => cfg.lock_memory = c.boolean(v, k).unwrap_or(false),
             "fault_policy" => {
                 if let Some(p) = c.ident(v, k, &POLICIES, policy) {
                     cfg.fault_policy = p;
@@ -687,6 +690,8 @@ fn level(c: &mut Conv<'_>, v: &Val) -> Option<LevelConfig> {
         "period_ns",
         "overrun",
         "spin_us",
+        "rt_priority",
+        "cpu",
     ];
     let fields = c.fields(v, "a level", &names, &[])?;
     let mut level = None;
@@ -696,6 +701,7 @@ fn level(c: &mut Conv<'_>, v: &Val) -> Option<LevelConfig> {
         period: PeriodSpec::Default,
         overrun: OverrunPolicy::Skip,
         spin: None,
+        thread: ThreadOptions::default(),
         loc: Some(c.loc(v.start)),
     };
     let mut ok = true;
@@ -716,6 +722,14 @@ fn level(c: &mut Conv<'_>, v: &Val) -> Option<LevelConfig> {
             },
             "overrun" => match c.ident(fv, k, &OVERRUNS, overrun) {
                 Some(o) => out.overrun = o,
+                None => ok = false,
+            },
+            "rt_priority" => match c.uint(fv, k) {
+                Some(p) => out.thread.rt_priority = Some(p.min(255) as u8),
+                None => ok = false,
+            },
+            "cpu" => match c.uint(fv, k) {
+                Some(n) => out.thread.cpu = Some(n as usize),
                 None => ok = false,
             },
             "spin_us" => match c.float(fv, k) {

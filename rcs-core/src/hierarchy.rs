@@ -70,6 +70,9 @@ pub(crate) struct LevelRt {
     pub(crate) period: Period,
     pub(crate) overrun: OverrunPolicy,
     pub(crate) spin: Duration,
+    pub(crate) thread: crate::config::ThreadOptions,
+    /// Outcomes of the real-time thread set-up of the last real-time run.
+    pub(crate) realtime: Vec<crate::realtime::RtOutcome>,
     pub(crate) nodes: Vec<NodeRt>,
     pub(crate) halted: bool,
     pub(crate) stats: LevelStats,
@@ -132,6 +135,8 @@ impl LevelRt {
             period,
             overrun,
             spin,
+            thread: crate::config::ThreadOptions::default(),
+            realtime: Vec::new(),
             nodes: Vec::new(),
             halted: false,
             stats: LevelStats::default(),
@@ -276,6 +281,7 @@ impl LevelRt {
             exec_us: self.stats.exec_ns.summary_us(),
             halted: self.halted,
             nodes: self.nodes.len(),
+            realtime: self.realtime.clone(),
         }
     }
 }
@@ -296,6 +302,8 @@ pub struct Hierarchy {
     pub(crate) now: HierarchyTime,
     pub(crate) started: bool,
     pub(crate) stopped: bool,
+    /// `mlockall` when a real-time run starts.
+    pub(crate) lock_memory: bool,
 }
 
 impl Hierarchy {
@@ -325,6 +333,7 @@ impl Hierarchy {
             external_cmd,
             text,
             external_entries: Default::default(),
+            lock_memory: false,
             now: HierarchyTime::ZERO,
             started: false,
             stopped: false,

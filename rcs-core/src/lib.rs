@@ -93,6 +93,7 @@ pub mod file;
 pub mod hierarchy;
 pub mod node;
 pub mod observe;
+pub mod realtime;
 pub mod registry;
 pub mod rt;
 pub mod sim;
@@ -103,7 +104,7 @@ pub use blackboard::{Blackboard, ReadGuard, Reader, Stamped, Topic, Writer};
 pub use command::{CommandInput, CommandOutput, EventQueue, Snapshot, Status, StatusState};
 pub use config::{
     EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec, build,
+    OverrunPolicy, PeriodSpec, ThreadOptions, build,
 };
 pub use diag::{Diagnostics, NodeState, Percentiles};
 pub use error::{ConfigError, ConfigErrors, Error, Loc};
@@ -114,6 +115,7 @@ pub use node::{
     SensoryProcessing, WorldModel,
 };
 pub use observe::{CommandEvent, Observer, StatusEvent, WriteEvent};
+pub use realtime::RtOutcome;
 pub use registry::{Params, Registry};
 pub use rt::{RealTimeExecutor, RunReport, StopHandle};
 pub use sim::{SimExecutor, SimOutcome};

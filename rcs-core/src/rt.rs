@@ -13,6 +13,16 @@
 //!
 //! Node code is the same as in the simulated executor. Levels run concurrently; entries
 //! and command buffers are lock-free, so no level waits for another.
+//!
+//! Optional real-time set-up (see [`crate::realtime`]): a level's thread can ask for a
+//! `SCHED_FIFO` priority and a CPU (level options `rt_priority`, `cpu`), the hierarchy
+//! for `mlockall` (`lock_memory`). Each is tried when the run starts and reported in
+//! [`RunReport::memory_lock`] and the levels' diagnostics (`realtime`); a refusal is
+//! reported, never a failure.
+//!
+//! The level thread's loop does nothing but wait, run the level's nodes and record two
+//! histogram samples: statistics are plain counters in the level (no atomics, locks or
+//! allocation), and everything else (diagnostics, events) is read after the run.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -47,6 +57,8 @@ pub struct RunReport {
     pub wall_time_s: f64,
     /// `true` when a safe stop ended the run.
     pub safe_stopped: bool,
+    /// The outcome of `lock_memory` (None: not asked for).
+    pub memory_lock: Option<crate::realtime::RtOutcome>,
     /// Diagnostics at the end (per-level stats, per-node state).
     pub diagnostics: Diagnostics,
 }
@@ -84,6 +96,7 @@ impl RealTimeExecutor {
     /// [`Error::Thread`] when a level thread cannot be spawned.
     pub fn run_for(&mut self, duration: Duration) -> Result<RunReport, Error> {
         let h = &mut self.h;
+        let memory_lock = h.lock_memory.then(crate::realtime::lock_memory);
         h.start_all();
         let end_ns = h.now.as_nanos().saturating_add(duration.as_nanos() as u64);
         let start_ns = h.now.as_nanos();
@@ -132,6 +145,7 @@ impl RealTimeExecutor {
             sim_time_s: h.now.as_secs_f64(),
             wall_time_s,
             safe_stopped: h.is_safe_stopped(),
+            memory_lock,
             diagnostics: h.diagnostics(),
         })
     }
@@ -208,6 +222,13 @@ fn run_level(
     shared: &Shared,
     stop: &StopHandle,
 ) {
+    level.realtime.clear();
+    if let Some(cpu) = level.thread.cpu {
+        level.realtime.push(crate::realtime::pin_to_cpu(cpu));
+    }
+    if let Some(p) = level.thread.rt_priority {
+        level.realtime.push(crate::realtime::set_fifo_priority(p));
+    }
     let period = level.period.as_nanos();
     // first cycle index at or after the start time, and at or after the end
     let mut k = start_ns.div_ceil(period);
@@ -316,6 +337,7 @@ mod tests {
                 period: PeriodSpec::Millis(1.0),
                 overrun: policy,
                 spin: None,
+                thread: crate::ThreadOptions::default(),
                 loc: None,
             })
             .node(NodeConfig::kind("slow", "slow", Level::Servo))

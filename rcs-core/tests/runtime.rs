@@ -361,3 +361,26 @@ proptest! {
         prop_assert_eq!(sim.now().as_nanos(), duration);
     }
 }
+
+#[test]
+fn real_time_setup_from_the_file_is_tried_and_reported() {
+    let text = r#"Hierarchy(
+    name: "rt_setup",
+    lock_memory: false,
+    levels: [(level: Servo, period_ms: 1.0, rt_priority: 10, cpu: 0), (level: Prim, period_ms: 10.0)],
+    nodes: [(name: "s", kind: "counter", level: Servo, wires: {"out": "s"})],
+)"#;
+    let h = load_str(text, None, &Registry::with_builtins()).unwrap();
+    let mut rt = RealTimeExecutor::new(h);
+    let report = rt.run_for(Duration::from_millis(20)).unwrap();
+    assert!(report.memory_lock.is_none(), "not asked for");
+    let servo = &report.diagnostics.levels[0];
+    let asked: Vec<&str> = servo.realtime.iter().map(|o| o.request.as_str()).collect();
+    assert_eq!(asked, ["cpu 0", "SCHED_FIFO 10"]);
+    // Granted or refused with a reason, and the run went on either way.
+    for o in &servo.realtime {
+        assert_eq!(o.granted, o.reason.is_empty(), "{o}");
+    }
+    assert!(servo.cycles > 0);
+    assert!(report.diagnostics.levels[1].realtime.is_empty());
+}

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use rcs_core::blackboard::standalone_entry;
 use rcs_core::{
     HierarchyConfig, HierarchyTime, Level, LevelConfig, NodeConfig, OverrunPolicy, PeriodSpec,
-    RealTimeExecutor, Registry, SimExecutor,
+    RealTimeExecutor, Registry, SimExecutor, ThreadOptions,
 };
 use serde_json::json;
 
@@ -38,6 +38,43 @@ pub struct Args {
     /// Short runs (for tests): 0.2 s jitter, fewer iterations.
     #[arg(long)]
     pub quick: bool,
+    /// Ask for SCHED_FIFO in the real-time runs: this priority for the servo level, one
+    /// less per level above (rate-monotonic). Granted or refused, reported, never fatal.
+    #[arg(long)]
+    pub rt_priority: Option<u8>,
+    /// Pin the servo thread to the last CPU and the other levels to the CPUs before it.
+    #[arg(long)]
+    pub pin: bool,
+    /// mlockall in the real-time runs (reported, never fatal).
+    #[arg(long)]
+    pub lock_memory: bool,
+}
+
+/// The real-time options of the runs, from the command line.
+#[derive(Clone, Copy)]
+struct RtOptions {
+    rt_priority: Option<u8>,
+    pin: bool,
+    lock_memory: bool,
+}
+
+impl RtOptions {
+    /// Thread options of the level at `index` (0: servo).
+    fn thread(&self, index: usize) -> ThreadOptions {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        ThreadOptions {
+            rt_priority: self
+                .rt_priority
+                .map(|p| p.saturating_sub(index as u8).max(1)),
+            cpu: self.pin.then(|| {
+                if index == 0 || cpus < 2 {
+                    cpus - 1
+                } else {
+                    (index - 1) % (cpus - 1)
+                }
+            }),
+        }
+    }
 }
 
 /// On-CPU time of the calling thread in ns (Linux `/proc/thread-self/schedstat`), so a
@@ -117,25 +154,28 @@ fn watch_ns(iters: u64, batches: usize) -> (f64, Option<f64>) {
     })
 }
 
-fn levels(cfg: HierarchyConfig, spin: Duration, all: bool) -> HierarchyConfig {
-    let mut cfg = cfg.level_config(LevelConfig {
-        level: Level::Servo,
-        period: PeriodSpec::Millis(1.0),
+fn levels(cfg: HierarchyConfig, spin: Duration, all: bool, rt: RtOptions) -> HierarchyConfig {
+    let level = |index: usize, level: Level, period_ms: f64, spin: Option<Duration>| LevelConfig {
+        level,
+        period: PeriodSpec::Millis(period_ms),
         overrun: OverrunPolicy::Skip,
-        spin: Some(spin),
+        spin,
+        thread: rt.thread(index),
         loc: None,
-    });
+    };
+    let mut cfg = cfg.level_config(level(0, Level::Servo, 1.0, Some(spin)));
+    cfg.lock_memory = rt.lock_memory;
     if all {
         cfg = cfg
-            .level(Level::Prim, PeriodSpec::Millis(50.0))
-            .level(Level::EMove, PeriodSpec::Millis(250.0))
-            .level(Level::Task, PeriodSpec::Millis(1000.0));
+            .level_config(level(1, Level::Prim, 50.0, None))
+            .level_config(level(2, Level::EMove, 250.0, None))
+            .level_config(level(3, Level::Task, 1000.0, None));
     }
     cfg
 }
 
-fn two_hundred_nodes(spin: Duration) -> anyhow::Result<rcs_core::Hierarchy> {
-    let mut cfg = levels(HierarchyConfig::new("bench200"), spin, true);
+fn two_hundred_nodes(spin: Duration, rt: RtOptions) -> anyhow::Result<rcs_core::Hierarchy> {
+    let mut cfg = levels(HierarchyConfig::new("bench200"), spin, true, rt);
     for i in 0..200 {
         let level = [Level::Servo, Level::Prim, Level::EMove, Level::Task][i % 4];
         cfg = cfg.node(
@@ -166,8 +206,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (watch, watch_cpu) = watch_ns(iters, batches);
 
     let spin = Duration::from_nanos((args.spin_us.max(0.0) * 1e3) as u64);
+    let rt_opts = RtOptions {
+        rt_priority: args.rt_priority,
+        pin: args.pin,
+        lock_memory: args.lock_memory,
+    };
+    let none = RtOptions {
+        rt_priority: None,
+        pin: false,
+        lock_memory: false,
+    };
     let jitter_s = if args.quick { 0.2 } else { args.jitter_s };
-    let servo = levels(HierarchyConfig::new("servo"), spin, false)
+    let servo = levels(HierarchyConfig::new("servo"), spin, false, rt_opts)
         .node(NodeConfig::kind("tick", "counter", Level::Servo).wire("out", "tick"))
         .build(&Registry::with_builtins())?;
     let mut rt = RealTimeExecutor::new(servo);
@@ -175,7 +225,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let servo_level = &report.diagnostics.levels[0];
     let jitter = servo_level.late_start_us;
 
-    let mut sim = SimExecutor::new(two_hundred_nodes(spin)?);
+    let mut sim = SimExecutor::new(two_hundred_nodes(spin, none)?);
     let wall_target = if args.quick { 0.2 } else { 2.0 };
     let t = Timer::start();
     while t.wall.elapsed().as_secs_f64() < wall_target {
@@ -193,6 +243,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "servo_1khz_cycles": servo_level.cycles,
         "servo_1khz_overruns": servo_level.overruns,
         "servo_1khz_seconds": jitter_s,
+        "servo_1khz_realtime": servo_level.realtime,
+        "memory_lock": report.memory_lock,
         "servo_spin_us": args.spin_us,
         "sim_node_cycles_per_s": sim_rate,
         "sim_nodes": 200,
@@ -203,11 +255,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "load_average_1min": load_average(),
     });
     if args.soak_s > 0.0 {
-        let mut rt = RealTimeExecutor::new(two_hundred_nodes(spin)?);
+        let load_before = load_average();
+        let mut rt = RealTimeExecutor::new(two_hundred_nodes(spin, rt_opts)?);
         let r = rt.run_for(Duration::from_secs_f64(args.soak_s))?;
         let s = &r.diagnostics.levels[0];
         out["rt_200_nodes"] = json!({
             "seconds": args.soak_s,
+            "load_average_1min_before": load_before,
+            "load_average_1min_after": load_average(),
+            "memory_lock": r.memory_lock,
             "servo_overruns": s.overruns,
             "servo_late_us": s.late_start_us,
             "servo_exec_us": s.exec_us,
