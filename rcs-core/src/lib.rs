@@ -79,6 +79,8 @@
 //! - [`config`]: [`HierarchyConfig`] (builder API and raw file contents), [`build`].
 //! - [`sim`]: [`SimExecutor`], deterministic; [`rt`]: [`RealTimeExecutor`], one thread
 //!   per level. [`observe`]: the recorder hook. [`file`](mod@file): RON hierarchy files.
+//! - [`realtime`]: optional `SCHED_FIFO`, CPU affinity and `mlockall` for the real-time
+//!   executor's threads (level options `rt_priority`, `cpu`; `lock_memory`), reported.
 //! - [`transport`]: the boundary a later network transport plugs into.
 //! - [`diag`]: [`Diagnostics`] snapshots and statistics. [`builtin`]: built-in kinds.
 #![cfg_attr(not(test), warn(clippy::unwrap_used, clippy::expect_used))]

@@ -413,7 +413,12 @@ impl BehaviorGeneration for HeadServoNode {
         let servo_s = self.driver.servo_period_s();
         let servo_ns = (servo_s * 1e9).round();
         let n = (period_ns as f64 / servo_ns).round();
-        if servo_ns.is_nan() || servo_ns < 1.0 || n < 1.0 || n * servo_ns != period_ns as f64 || n > 1e6 {
+        if servo_ns.is_nan()
+            || servo_ns < 1.0
+            || n < 1.0
+            || n * servo_ns != period_ns as f64
+            || n > 1e6
+        {
             return Err(NodeError::new(format!(
                 "{HEAD_SERVO}: the node's period ({} ms: the Servo level's `period_ms` or \
                  `rate_hz` times the node's `every`) must be a whole multiple of the \
