@@ -187,3 +187,25 @@ proptest! {
         prop_assert_eq!(cmd.status().unwrap().value.state.clone(), StatusState::Done);
     }
 }
+
+#[test]
+fn bad_head_servo_params_are_configure_errors_naming_the_field() {
+    for (params, field) in [
+        ("(settle_time_s: 0.0)", "settle_time_s"),
+        ("(limit_margin_rad: -1.0)", "limit_margin_rad"),
+        ("(initial_rad: (9.0, 0.0, 0.0, 0.0))", "initial_rad"),
+        ("(driver: Pmac)", "HeadDriverKind"),
+    ] {
+        let err = HierarchyConfig::new("bad")
+            .level(Level::Servo, PeriodSpec::Hz(2000.0))
+            .node(
+                NodeConfig::kind("head", "head_servo", Level::Servo)
+                    .params(Params::ron(params))
+                    .wire("state", "head"),
+            )
+            .build(&registry())
+            .err()
+            .expect("must be refused");
+        assert!(err.to_string().contains(field), "{params}: {err}");
+    }
+}

@@ -238,6 +238,7 @@ pub struct HeadServoNode {
 
 fn head_servo(params: &Params) -> Result<NodeDecl, NodeError> {
     let p: HeadServoParams = params.parse()?;
+    p.validate()?;
     let driver: BoxedHeadDriver = match p.driver {
         HeadDriverKind::Sim => Box::new(
             SimHeadDriver::new(p.limits.clone(), HeadAngles::from_array(p.initial_rad))
