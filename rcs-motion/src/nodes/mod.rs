@@ -448,7 +448,10 @@ impl BehaviorGeneration for HeadServoNode {
         // Catch the controller up over cycles the executor skipped (none normally).
         let due = now.as_nanos().saturating_sub(self.t0.as_nanos()) / self.servo_period_ns;
         if due > self.cycles_run {
-            let lag = u32::try_from(due - self.cycles_run).unwrap_or(u32::MAX);
+            // At most this many per cycle, so that a long stall is caught up over several
+            // cycles instead of one very long one.
+            const MAX_CATCH_UP: u64 = 2000;
+            let lag = (due - self.cycles_run).min(MAX_CATCH_UP) as u32;
             self.driver
                 .advance_cycles(lag)
                 .map_err(Self::driver_error)?;
