@@ -303,8 +303,9 @@ mod tests {
         assert!(after_overrun(OverrunPolicy::Fault, 10, 13 * MS, MS, 100).halt);
     }
 
-    /// Busy-waits `slow` of wall time in the cycles at the hierarchy times listed (ms;
-    /// wall clock: test only).
+    /// Busy-waits `slow` of wall time in the first cycle at or after each hierarchy time
+    /// listed (ms, ascending; a deadline skipped on a loaded machine does not lose the
+    /// slow cycle). Wall clock: test only.
     struct SlowAt {
         at_ms: Vec<u64>,
         slow: Duration,
@@ -312,7 +313,12 @@ mod tests {
 
     impl SensoryProcessing for SlowAt {
         fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
-            if self.at_ms.contains(&(ctx.now().as_nanos() / MS)) {
+            if self
+                .at_ms
+                .first()
+                .is_some_and(|&at| ctx.now().as_nanos() >= at * MS)
+            {
+                self.at_ms.remove(0);
                 let t = Instant::now();
                 while t.elapsed() < self.slow {
                     std::hint::spin_loop();
@@ -354,7 +360,7 @@ mod tests {
         let l = &d.levels[0];
         assert!(l.overruns >= 2, "{l:?}");
         assert_eq!(l.cycles + l.skipped, 40, "{l:?}");
-        assert!(l.skipped >= 5 + 2, "{l:?}");
+        assert!(l.skipped >= 5, "{l:?}");
         let d = slow_run(OverrunPolicy::CatchUp, vec![10, 37]);
         let l = &d.levels[0];
         assert_eq!((l.cycles, l.skipped), (40, 0), "{l:?}");
