@@ -79,6 +79,8 @@
 //! - [`config`]: [`HierarchyConfig`] (builder API and raw file contents), [`build`].
 //! - [`sim`]: [`SimExecutor`], deterministic; [`rt`]: [`RealTimeExecutor`], one thread
 //!   per level. [`observe`]: the recorder hook. [`file`](mod@file): RON hierarchy files.
+//! - [`realtime`]: optional `SCHED_FIFO`, CPU affinity and `mlockall` for the real-time
+//!   executor's threads (level options `rt_priority`, `cpu`; `lock_memory`), reported.
 //! - [`transport`]: the boundary a later network transport plugs into.
 //! - [`diag`]: [`Diagnostics`] snapshots and statistics. [`builtin`]: built-in kinds.
 #![cfg_attr(not(test), warn(clippy::unwrap_used, clippy::expect_used))]
@@ -93,6 +95,7 @@ pub mod file;
 pub mod hierarchy;
 pub mod node;
 pub mod observe;
+pub mod realtime;
 pub mod registry;
 pub mod rt;
 pub mod sim;
@@ -103,7 +106,7 @@ pub use blackboard::{Blackboard, ReadGuard, Reader, Stamped, Topic, Writer};
 pub use command::{CommandInput, CommandOutput, EventQueue, Snapshot, Status, StatusState};
 pub use config::{
     EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec, build,
+    OverrunPolicy, PeriodSpec, ThreadOptions, build,
 };
 pub use diag::{Diagnostics, NodeState, Percentiles};
 pub use error::{ConfigError, ConfigErrors, Error, Loc};
@@ -114,6 +117,7 @@ pub use node::{
     SensoryProcessing, WorldModel,
 };
 pub use observe::{CommandEvent, Observer, StatusEvent, WriteEvent};
+pub use realtime::RtOutcome;
 pub use registry::{Params, Registry};
 pub use rt::{RealTimeExecutor, RunReport, StopHandle};
 pub use sim::{SimExecutor, SimOutcome};
