@@ -110,8 +110,37 @@ pub struct EntryConfig {
     pub history: usize,
     /// Written from outside the hierarchy (a test, replay), not by a node.
     pub external: bool,
+    /// How a recorder should thin this entry's channel (`record_every` /
+    /// `record_max_hz` in the file); `None` records every write. The runtime itself
+    /// ignores it; recorders read it through [`Hierarchy::record_rate`].
+    pub record: Option<RecordRate>,
     /// Where it is written.
     pub loc: Option<Loc>,
+}
+
+/// How a recorder thins one entry's channel (see [`EntryConfig::record`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RecordRate {
+    /// Record every Nth write (N >= 1).
+    EveryNth(u32),
+    /// Record at most this many writes per second of hierarchy time (> 0).
+    MaxHz(f64),
+}
+
+impl RecordRate {
+    /// Checks the rate: N >= 1, or a finite frequency > 0.
+    ///
+    /// # Errors
+    /// A message naming the bad value.
+    pub fn validate(&self) -> Result<(), String> {
+        match *self {
+            RecordRate::EveryNth(0) => Err("`record_every` 0: expected 1 or more".into()),
+            RecordRate::MaxHz(f) if !(f.is_finite() && f > 0.0) => Err(format!(
+                "`record_max_hz` {f}: expected a finite frequency > 0"
+            )),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// Where a node comes from.
@@ -319,6 +348,15 @@ impl HierarchyConfig {
         self.entries.push(EntryConfig {
             name: entry.into(),
             history: depth,
+            ..EntryConfig::default()
+        });
+        self
+    }
+    /// Asks recorders to thin an entry's channel.
+    pub fn record_rate(mut self, entry: &str, rate: RecordRate) -> Self {
+        self.entries.push(EntryConfig {
+            name: entry.into(),
+            record: Some(rate),
             ..EntryConfig::default()
         });
         self
@@ -685,7 +723,20 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
     }
     let port_of = |u: &Use| &built[u.node].decl.ports[u.port];
     let mut entry_cfg: BTreeMap<String, &EntryConfig> = BTreeMap::new();
+    let mut record_rates: BTreeMap<String, RecordRate> = BTreeMap::new();
     for ec in &config.entries {
+        if let Some(rate) = ec.record {
+            match rate.validate() {
+                Ok(()) => {
+                    record_rates.insert(ec.name.clone(), rate);
+                }
+                Err(m) => errs.push(
+                    ec.loc,
+                    "bad-record-rate",
+                    format!("entry `{}`: {m}", ec.name),
+                ),
+            }
+        }
         if let Some(prev) = entry_cfg.get(&ec.name) {
             // builder calls `history` and `external` separately: merge those
             if ec.loc.is_some() && prev.loc.is_some() {
@@ -1229,6 +1280,7 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
     );
     let mut h = h;
     h.lock_memory = config.lock_memory;
+    h.record_rates = record_rates;
     if let Ok(mut set) = h.external_entries.lock() {
         *set = external;
     }

@@ -14,7 +14,8 @@
 //!         (level: Servo, period_ms: 1.0, overrun: Skip, spin_us: 100, rt_priority: 80, cpu: 1),
 //!         (level: Prim, rate_hz: 20),       // or period_ns; none: the default period
 //!     ],
-//!     entries: [(name: "count", history: 8), (name: "ext", external: true)],
+//!     // record_every: N / record_max_hz: F thin an entry's channel in recordings
+//!     entries: [(name: "count", history: 8, record_every: 10), (name: "ext", external: true)],
 //!     nodes: [
 //!         (name: "ticks", kind: "counter", level: Servo, params: (step: 2), wires: {"out": "count"}),
 //!         (name: "copy", kind: "relay_u64", level: Prim, every: 2, wires: {"in": "count", "out": "copy"}),
@@ -30,7 +31,7 @@ use std::time::Duration;
 
 use crate::config::{
     EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec, ThreadOptions,
+    OverrunPolicy, PeriodSpec, RecordRate, ThreadOptions,
 };
 use crate::error::{ConfigError, ConfigErrors, Error, Loc};
 use crate::hierarchy::Hierarchy;
@@ -780,7 +781,18 @@ fn level(c: &mut Conv<'_>, v: &Val) -> Option<LevelConfig> {
 }
 
 fn entry(c: &mut Conv<'_>, v: &Val) -> Option<EntryConfig> {
-    let fields = c.fields(v, "an entry", &["name", "history", "external"], &[])?;
+    let fields = c.fields(
+        v,
+        "an entry",
+        &[
+            "name",
+            "history",
+            "external",
+            "record_every",
+            "record_max_hz",
+        ],
+        &[],
+    )?;
     let mut e = EntryConfig {
         loc: Some(c.loc(v.start)),
         ..EntryConfig::default()
@@ -796,6 +808,21 @@ fn entry(c: &mut Conv<'_>, v: &Val) -> Option<EntryConfig> {
             }
             "history" => e.history = c.uint(fv, k).unwrap_or(0).min(1 << 20) as usize,
             "external" => e.external = c.boolean(fv, k).unwrap_or(false),
+            "record_every" | "record_max_hz" => {
+                if e.record.is_some() {
+                    c.err(
+                        fv.start,
+                        "bad-record-rate",
+                        format!("`{k}`: an entry takes one record rate; set `record_every` or `record_max_hz`, not both"),
+                    );
+                } else if k == "record_every" {
+                    e.record = c
+                        .uint(fv, k)
+                        .map(|n| RecordRate::EveryNth(u32::try_from(n).unwrap_or(u32::MAX)));
+                } else {
+                    e.record = c.float(fv, k).map(RecordRate::MaxHz);
+                }
+            }
             _ => {}
         }
     }

@@ -304,6 +304,7 @@ pub struct Hierarchy {
     pub(crate) stopped: bool,
     /// `mlockall` when a real-time run starts.
     pub(crate) lock_memory: bool,
+    pub(crate) record_rates: BTreeMap<String, crate::config::RecordRate>,
 }
 
 impl Hierarchy {
@@ -334,10 +335,17 @@ impl Hierarchy {
             text,
             external_entries: Default::default(),
             lock_memory: false,
+            record_rates: BTreeMap::new(),
             now: HierarchyTime::ZERO,
             started: false,
             stopped: false,
         }
+    }
+
+    /// How the hierarchy file asks recorders to thin `entry`'s channel (its
+    /// `record_every` / `record_max_hz`), if it does.
+    pub fn record_rate(&self, entry: &str) -> Option<crate::config::RecordRate> {
+        self.record_rates.get(entry).copied()
     }
 
     /// The hierarchy's name.

@@ -292,11 +292,20 @@ impl HierarchyRecorder {
                 continue;
             }
             let topic = format!("/{}", e.name);
+            // The command line's table first (by entry name, then topic), then the
+            // hierarchy file's `record_every` / `record_max_hz`.
             let decimation = options
                 .decimation
                 .get(&e.name)
+                .or_else(|| options.decimation.get(&topic))
                 .copied()
-                .unwrap_or_else(|| dec(&topic));
+                .or_else(|| {
+                    hierarchy.record_rate(&e.name).map(|r| match r {
+                        rcs_core::RecordRate::EveryNth(n) => Decimation::EveryNth(n),
+                        rcs_core::RecordRate::MaxHz(f) => Decimation::MaxHz(f),
+                    })
+                })
+                .unwrap_or_default();
             let mut routes = Vec::new();
             let mut topics = Vec::new();
             if let Some(codec) = codec {

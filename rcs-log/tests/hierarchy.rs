@@ -245,3 +245,49 @@ fn a_channel_a_lower_level_wrote_is_fed_after_its_step() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn the_hierarchy_file_decimates_an_entry_unless_the_options_say_otherwise() -> anyhow::Result<()> {
+    let text = r#"Hierarchy(
+        name: "t",
+        levels: [(level: Servo, period_ms: 1), (level: Prim, period_ms: 50)],
+        entries: [(name: "s", record_every: 10), (name: "p", record_max_hz: 5.0)],
+        nodes: [
+            (name: "s", kind: "counter", level: Servo, wires: {"out": "s"}),
+            (name: "p", kind: "counter", level: Prim, wires: {"out": "p"}),
+        ],
+    )"#;
+    let dir = tempfile::tempdir()?;
+    let run = |name: &str, opts: &RecordOptions| -> anyhow::Result<rcs_log::RecordReport> {
+        let h = load_str(text, Some("t.ron"), &Registry::with_builtins())
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        assert_eq!(h.record_rate("s"), Some(RecordRate::EveryNth(10)));
+        let rec = HierarchyRecorder::start(
+            &h,
+            dir.path().join(name),
+            RecorderConfig::default(),
+            &Encoders::with_builtins(),
+            opts,
+        )?;
+        let mut sim = SimExecutor::new(h);
+        assert_eq!(sim.run_for(Duration::from_secs(2)), SimOutcome::Completed);
+        Ok(rec.finish()?)
+    };
+    let counts = |rep: &rcs_log::RecordReport, topic: &str| {
+        let c = rep.channels.iter().find(|r| r.topic == topic).unwrap();
+        (c.written, c.decimated)
+    };
+    let mut opts = RecordOptions {
+        clock_mode: "simulated".into(),
+        ..RecordOptions::default()
+    };
+    let rep = run("file.mcap", &opts)?;
+    // 2000 servo writes, every 10th; 40 prim writes (every 50 ms) at most 5 per second.
+    assert_eq!(counts(&rep, "/s"), (200, 1800));
+    assert_eq!(counts(&rep, "/p").0, 10);
+    // The command line's table wins over the file.
+    opts.decimation.insert("s".into(), Decimation::All);
+    let rep = run("cli.mcap", &opts)?;
+    assert_eq!(counts(&rep, "/s"), (2000, 0));
+    Ok(())
+}

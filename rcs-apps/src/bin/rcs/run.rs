@@ -73,7 +73,8 @@ pub struct Args {
     pub compression: Compression,
     /// Decimate a recorded channel: TOPIC=every:N (every Nth message) or TOPIC=hz:F (at
     /// most F per second of hierarchy time); TOPIC is an entry name, `/entry`,
-    /// `/command/NODE` or `/status/NODE` (repeatable).
+    /// `/command/NODE` or `/status/NODE` (repeatable). Overrides the hierarchy file's
+    /// per-entry `record_every` / `record_max_hz`.
     #[arg(long, value_name = "TOPIC=every:N|hz:F")]
     pub decimate: Vec<String>,
 }
