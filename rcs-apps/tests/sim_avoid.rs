@@ -311,3 +311,56 @@ fn a_stall_told_by_odometry_backs_up_and_turns_away() {
     // Stop, then back up (negative speed) before turning away.
     assert_eq!(modes.last(), Some(&AvoidMode::Stop), "{modes:?}");
 }
+
+/// Turns away from a wall ahead (a little more on the right: to the left) and returns the
+/// behaviour in Settle with the heading it reached.
+fn settled_after_a_left_turn(p: &AvoidParams) -> (Avoider, f64, f64) {
+    let mut a = Avoider::new(p.clone(), 0.0).unwrap();
+    let dt = 0.05;
+    let wall = Image::from_fn(W, H, |x, _| {
+        if (12..52).contains(&x) {
+            0.35 + 0.005 * x as f32
+        } else {
+            0.0
+        }
+    });
+    let obs = DivergenceObservation {
+        field: wall.view(),
+        pan_rad: 0.0,
+    };
+    assert_eq!(
+        a.update(dt, odo(0.0), Some(&obs)).unwrap().mode,
+        AvoidMode::Stop
+    );
+    let (mut t, mut yaw) = (dt, 0.0f64);
+    while t < 10.0 {
+        t += dt;
+        let c = a.update(t, odo(yaw), None).unwrap();
+        yaw += c.turn_rate_rad_s * dt;
+        if c.mode == AvoidMode::Settle {
+            return (a, t, yaw);
+        }
+    }
+    panic!("no settle after the turn");
+}
+
+#[test]
+fn settling_keeps_an_overshoot_rather_than_steering_back_towards_the_hazard() {
+    let p = params();
+    assert!(p.settle_keep_overshoot);
+    // The base lags: the heading goes on past the turn's end (further left).
+    let (mut a, t, yaw) = settled_after_a_left_turn(&p);
+    let c = a.update(t + 0.05, odo(yaw + 0.2), None).unwrap();
+    assert_eq!(c.mode, AvoidMode::Settle);
+    assert!(c.turn_rate_rad_s.abs() < 1e-9, "{c:?}");
+    // An undershoot is still made good (away from the hazard).
+    let (mut a, t, yaw) = settled_after_a_left_turn(&p);
+    let c = a.update(t + 0.05, odo(yaw - 0.2), None).unwrap();
+    assert!(c.turn_rate_rad_s > 0.0, "{c:?}");
+    // Switched off, the overshoot is steered back (to the right).
+    let mut q = params();
+    q.set("settle_keep_overshoot", "false").unwrap();
+    let (mut a, t, yaw) = settled_after_a_left_turn(&q);
+    let c = a.update(t + 0.05, odo(yaw + 0.2), None).unwrap();
+    assert!(c.turn_rate_rad_s < 0.0, "{c:?}");
+}

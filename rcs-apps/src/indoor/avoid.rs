@@ -125,6 +125,9 @@ pub struct AvoidParams {
     pub stall_command_fraction: f64,
     /// Measured speed, as a fraction of the commanded speed, below which the wheels stall.
     pub stall_speed_fraction: f64,
+    /// While settling after a turn away (blind: the flow is refilling), keep an overshoot
+    /// of the turn instead of steering back towards the side the hazard was on.
+    pub settle_keep_overshoot: bool,
 }
 
 impl Default for AvoidParams {
@@ -168,11 +171,12 @@ impl Default for AvoidParams {
             stall_time_s: 1.0,
             stall_command_fraction: 0.25,
             stall_speed_fraction: 0.25,
+            settle_keep_overshoot: true,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -319,6 +323,7 @@ impl AvoidParams {
             "stall_time_s" => self.stall_time_s = parse_value(key, value)?,
             "stall_command_fraction" => self.stall_command_fraction = parse_value(key, value)?,
             "stall_speed_fraction" => self.stall_speed_fraction = parse_value(key, value)?,
+            "settle_keep_overshoot" => self.settle_keep_overshoot = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -777,6 +782,15 @@ impl Avoider {
         let in_mode = now_s - self.mode_since_s;
         let cmd = match self.mode {
             AvoidMode::Wander | AvoidMode::Settle => {
+                if p.settle_keep_overshoot
+                    && self.mode == AvoidMode::Settle
+                    && wrap_angle(self.target_yaw - yaw_rad) * self.turn_sign < 0.0
+                {
+                    // The turn overshot: keep the overshoot rather than steer back, blind,
+                    // towards the side the hazard was on (that re-hit obstacles beside
+                    // the robot after a stop close to them).
+                    self.target_yaw = yaw_rad;
+                }
                 let change = wrap_angle(self.target_yaw - yaw_rad);
                 let max_rate = p.max_steer_rate_deg_s.to_radians();
                 let rate = (p.steer_gain_per_s * change).clamp(-max_rate, max_rate);
