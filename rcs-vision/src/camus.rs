@@ -184,10 +184,7 @@ impl CamusParams {
     /// value out of range, naming the key.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         fn parse<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
-            value
-                .trim()
-                .parse()
-                .map_err(|_| invalid(name, value, "not a number of the right kind"))
+            crate::error::parse_param(name, value, "not a number of the right kind")
         }
         let mut next = self.clone();
         match key {

@@ -100,3 +100,21 @@ pub enum VisionError {
 
 /// Result alias for rcs-vision.
 pub type Result<T, E = VisionError> = std::result::Result<T, E>;
+
+/// Parses the text of parameter `name` (trimmed), as `--set KEY=VALUE` gives it: a value
+/// that does not parse is [`VisionError::InvalidParameter`] naming the key, the value
+/// and `reason`. Every parameter struct's `set` uses this.
+pub(crate) fn parse_param<T: std::str::FromStr>(
+    name: &'static str,
+    value: &str,
+    reason: &'static str,
+) -> Result<T> {
+    value
+        .trim()
+        .parse()
+        .map_err(|_| VisionError::InvalidParameter {
+            name,
+            value: value.to_string(),
+            reason,
+        })
+}

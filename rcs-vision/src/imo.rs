@@ -332,11 +332,7 @@ impl ImoParams {
     /// [`VisionError::InvalidParameter`] for an unknown key or a bad value.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T> {
-            v.trim().parse().map_err(|_| VisionError::InvalidParameter {
-                name,
-                value: v.to_string(),
-                reason: "not a valid value",
-            })
+            crate::error::parse_param(name, v, "not a valid value")
         }
         match key {
             "working_level" => self.working_level = num("working_level", value)?,

@@ -302,11 +302,7 @@ impl OutdoorParams {
     /// [`VisionError::InvalidParameter`] for an unknown key or a bad value.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T> {
-            v.trim().parse().map_err(|_| VisionError::InvalidParameter {
-                name,
-                value: v.to_string(),
-                reason: "not a valid number",
-            })
+            crate::error::parse_param(name, v, "not a valid number")
         }
         match key {
             "width" => self.width = num("width", value)?,

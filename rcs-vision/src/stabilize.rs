@@ -37,7 +37,7 @@
 //! assert!((report.prev_from_cur.tx + 1.5).abs() < 0.1);
 //! ```
 
-use crate::error::{Result, VisionError};
+use crate::error::{Result, VisionError, parse_param as parse};
 use crate::image::{Image, ImageView, ImageViewMut, check_size};
 use crate::synthetic::{Affine2, SplitMix64};
 
@@ -291,13 +291,6 @@ fn invalid(name: &'static str, value: impl ToString, reason: &'static str) -> Vi
         value: value.to_string(),
         reason,
     }
-}
-
-fn parse<T: std::str::FromStr>(name: &'static str, value: &str, reason: &'static str) -> Result<T> {
-    value
-        .trim()
-        .parse()
-        .map_err(|_| invalid(name, value, reason))
 }
 
 impl StabilizeParams {
