@@ -108,7 +108,7 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     if let Some(dir) = std::env::var_os("RCS_SIM_OUT") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let (plan, _) = draw_plan(&lp.world, &lp.path, &s.collision_events, 0.2, 50.0);
+        let (plan, _) = draw_plan(&lp.world, &lp.path, &s.indoor.collision_events, 0.2, 50.0);
         png::write_png(&plan, &dir.join(format!("{name}-path.png"))).unwrap();
         let hazard = hazard_picture(
             &lp.frame,
@@ -124,14 +124,14 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     println!(
         "{name}: {:.1} min, {} collisions (first at {:?} s), distance {:.0}% of nominal, \
          {:.0}x real time, stops {}, recoveries {}, saccades {}",
-        s.sim_time_s / 60.0,
-        s.collisions,
-        s.collision_events.first().map(|e| e.time_s),
-        100.0 * s.distance_m / nominal(s.sim_time_s),
-        s.sim_time_s / wall_s,
-        s.stops,
-        s.recoveries,
-        s.saccades
+        s.indoor.sim_time_s / 60.0,
+        s.indoor.collisions,
+        s.indoor.collision_events.first().map(|e| e.time_s),
+        100.0 * s.indoor.distance_m / nominal(s.indoor.sim_time_s),
+        s.indoor.sim_time_s / wall_s,
+        s.indoor.stops,
+        s.indoor.recoveries,
+        s.indoor.saccades
     );
     s
 }
@@ -155,10 +155,10 @@ fn nominal(seconds: f64) -> f64 {
 fn a_short_gauntlet_run_drives_on_vision_and_is_reproducible() {
     let world = World::gauntlet(&WorldParams::default());
     let a = run(world.clone(), 10.0, "gauntlet-10s");
-    assert!(a.divergence_updates > 20, "{a:?}");
+    assert!(a.indoor.divergence_updates > 20, "{a:?}");
     // From rest: the speed ramp (speed_ramp_m_s2) takes the first seconds.
-    assert!(a.distance_m > 0.4 * nominal(10.0), "{a:?}");
-    assert_eq!(a.collisions, 0, "{a:?}");
+    assert!(a.indoor.distance_m > 0.4 * nominal(10.0), "{a:?}");
+    assert_eq!(a.indoor.collisions, 0, "{a:?}");
     assert_eq!(a, run(world, 10.0, "gauntlet-10s"));
 }
 
@@ -170,8 +170,8 @@ fn gauntlet_26_minutes() {
         26.0 * 60.0,
         "gauntlet-26min",
     );
-    assert_eq!(s.collisions, 0, "{s:?}");
-    assert!(s.distance_m >= 0.5 * nominal(26.0 * 60.0), "{s:?}");
+    assert_eq!(s.indoor.collisions, 0, "{s:?}");
+    assert!(s.indoor.distance_m >= 0.5 * nominal(26.0 * 60.0), "{s:?}");
 }
 
 #[test]
@@ -186,8 +186,8 @@ fn random_rooms_10_seeds_60_minutes() {
         })
         .unwrap();
         let s = run(world, 3600.0, &format!("random-{seed}"));
-        if s.collisions > 0 || s.distance_m < 0.5 * nominal(3600.0) {
-            failures.push((seed, s.collisions, s.distance_m));
+        if s.indoor.collisions > 0 || s.indoor.distance_m < 0.5 * nominal(3600.0) {
+            failures.push((seed, s.indoor.collisions, s.indoor.distance_m));
         }
     }
     assert!(

@@ -64,18 +64,18 @@ fn a_blind_robot_drives_into_a_chair_and_it_is_counted() {
     // stool at (0.75, 1.5) and runs into the chair at (-0.2, 4.1) after about 18 s.
     let (s, path, textured) = run(0.0, 25.0);
     assert!(textured);
-    assert!(s.collisions >= 1, "{s:?}");
-    assert!(s.min_clearance_m >= 0.0);
-    assert!((s.sim_time_s - 25.0).abs() < 1e-6);
+    assert!(s.indoor.collisions >= 1, "{s:?}");
+    assert!(s.indoor.min_clearance_m >= 0.0);
+    assert!((s.indoor.sim_time_s - 25.0).abs() < 1e-6);
     assert_eq!(s.frames, 250);
     // A field every 3rd frame, but for the restart after the stall recovery's turn.
     assert!(
-        s.divergence_updates > 70 && s.divergence_updates <= 83,
+        s.indoor.divergence_updates > 70 && s.indoor.divergence_updates <= 83,
         "{s:?}"
     );
     // Pushing against the chair it cannot see: the odometry tells the stall.
-    assert!(s.stalls >= 1, "{s:?}");
-    let first = s.collision_events[0];
+    assert!(s.indoor.stalls >= 1, "{s:?}");
+    let first = s.indoor.collision_events[0];
     assert!(first.time_s > 15.0 && first.time_s < 21.0, "{first:?}");
     assert!(
         (first.x.abs()) < 0.01 && first.y > 3.3 && first.y < 3.7,
@@ -89,15 +89,15 @@ fn a_blind_robot_drives_into_a_chair_and_it_is_counted() {
 #[test]
 fn a_robot_that_sees_hazard_everywhere_turns_and_barely_moves() {
     let (s, _, _) = run(5.0, 15.0);
-    assert_eq!(s.collisions, 0);
-    assert!(s.recoveries >= 1, "{s:?}");
-    assert!(s.distance_m < 3.0);
+    assert_eq!(s.indoor.collisions, 0);
+    assert!(s.indoor.recoveries >= 1, "{s:?}");
+    assert!(s.indoor.distance_m < 3.0);
 }
 
 #[test]
 fn the_path_picture_shows_the_run() {
     let world = World::gauntlet(&WorldParams::default());
     let (s, path, _) = run(0.0, 5.0);
-    let (c, _) = draw_plan(&world, &path, &s.collision_events, 0.2, 40.0);
+    let (c, _) = draw_plan(&world, &path, &s.indoor.collision_events, 0.2, 40.0);
     assert!(c.width() > 200 && c.height() > 300);
 }

@@ -23,8 +23,9 @@ use rcs_vision::image::Image;
 use rcs_motion::base::BaseParams;
 
 use super::avoid::{AvoidMode, AvoidParams, Avoider, DivergenceObservation, OdometryReading};
+use super::nodes::{IndoorSummary, mean_speed};
 use crate::sim::geom::Vec2;
-use crate::sim::{Camera, CameraParams, CollisionEvent, Robot, SimError, Twist, World, check};
+use crate::sim::{Camera, CameraParams, Robot, SimError, Twist, World, check};
 
 /// How far ahead a saccade anticipates the heading, seconds.
 pub const SACCADE_LEAD_S: f64 = 0.5;
@@ -139,28 +140,9 @@ impl HarnessParams {
 /// What a run measured.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RunSummary {
-    /// Simulated time, seconds.
-    pub sim_time_s: f64,
-    /// Collision events.
-    pub collisions: usize,
-    /// When and where each collision began.
-    pub collision_events: Vec<CollisionEvent>,
-    /// Distance driven, metres.
-    pub distance_m: f64,
-    /// Smallest clearance between the footprint and an obstacle, metres.
-    pub min_clearance_m: f64,
-    /// Distance over time, m/s.
-    pub mean_speed_m_s: f64,
-    /// Imminent-collision stops.
-    pub stops: usize,
-    /// Boxed-in recoveries.
-    pub recoveries: usize,
-    /// Stalls told by odometry.
-    pub stalls: usize,
-    /// Saccades of the gaze.
-    pub saccades: usize,
-    /// Fresh divergence fields the behaviour used or saw.
-    pub divergence_updates: usize,
+    /// The same figures as a run of the indoor hierarchy reports.
+    #[serde(flatten)]
+    pub indoor: IndoorSummary,
     /// Camera frames rendered.
     pub frames: u64,
 }
@@ -349,21 +331,19 @@ impl<S: DivergenceSource> ClosedLoop<S> {
     pub fn summary(&self) -> RunSummary {
         let distance = self.robot.distance_m();
         RunSummary {
-            sim_time_s: self.time_s,
-            collisions: self.robot.collisions.count(),
-            collision_events: self.robot.collisions.events().to_vec(),
-            distance_m: distance,
-            min_clearance_m: self.robot.collisions.min_clearance(),
-            mean_speed_m_s: if self.time_s > 0.0 {
-                distance / self.time_s
-            } else {
-                0.0
+            indoor: IndoorSummary {
+                sim_time_s: self.time_s,
+                collisions: self.robot.collisions.count(),
+                collision_events: self.robot.collisions.events().to_vec(),
+                distance_m: distance,
+                min_clearance_m: self.robot.collisions.min_clearance(),
+                mean_speed_m_s: mean_speed(distance, self.time_s),
+                stops: self.avoider.stops(),
+                recoveries: self.avoider.recoveries(),
+                stalls: self.avoider.stalls(),
+                saccades: self.saccades,
+                divergence_updates: self.updates,
             },
-            stops: self.avoider.stops(),
-            recoveries: self.avoider.recoveries(),
-            stalls: self.avoider.stalls(),
-            saccades: self.saccades,
-            divergence_updates: self.updates,
             frames: self.camera.frames(),
         }
     }

@@ -701,6 +701,15 @@ pub fn register_with(registry: &mut Registry, overrides: Overrides) -> Result<()
 #[serde(default, deny_unknown_fields)]
 struct EmptyParams {}
 
+/// Distance over time (0 before any time has passed), m/s.
+pub(crate) fn mean_speed(distance_m: f64, time_s: f64) -> f64 {
+    if time_s > 0.0 {
+        distance_m / time_s
+    } else {
+        0.0
+    }
+}
+
 /// What an indoor run measured (the deterministic part: `summary.json`).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct IndoorSummary {
@@ -833,11 +842,7 @@ impl IndoorRecorder {
             collision_events: stats.collision_events,
             distance_m: stats.distance_m,
             min_clearance_m: stats.min_clearance_m,
-            mean_speed_m_s: if stats.time_s > 0.0 {
-                stats.distance_m / stats.time_s
-            } else {
-                0.0
-            },
+            mean_speed_m_s: mean_speed(stats.distance_m, stats.time_s),
             stops: b.stops,
             recoveries: b.recoveries,
             stalls: b.stalls,
