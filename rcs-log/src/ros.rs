@@ -43,6 +43,17 @@ pub struct GrayFrame {
     pub data: Vec<u8>,
 }
 
+impl GrayFrame {
+    /// Sets everything but the pixels and the log time, reusing `frame_id`'s buffer.
+    fn set_header(&mut self, frame_id: &str, width: u32, height: u32, stamp_ns: u64) {
+        self.frame_id.clear();
+        self.frame_id.push_str(frame_id);
+        self.width = width;
+        self.height = height;
+        self.stamp_ns = stamp_ns;
+    }
+}
+
 /// A CDR reader: 4-byte encapsulation header, alignment relative to the body.
 struct Cdr<'a> {
     c: Cur<'a>,
@@ -197,11 +208,7 @@ pub fn decode_ros2_image_into(cdr: &[u8], out: &mut GrayFrame) -> Result<(), Log
     let (st, frame, height, width, encoding, big, step, data) =
         r.map_err(|e| LogError::decode(ROS2_IMAGE, e))?;
     to_gray_into(encoding, big, width, height, step, data, &mut out.data)?;
-    out.frame_id.clear();
-    out.frame_id.push_str(frame);
-    out.width = width;
-    out.height = height;
-    out.stamp_ns = st;
+    out.set_header(frame, width, height, st);
     Ok(())
 }
 
@@ -225,11 +232,7 @@ pub fn decode_foxglove_cdr_image_into(cdr: &[u8], out: &mut GrayFrame) -> Result
     let (st, frame, height, width, encoding, step, data) =
         r.map_err(|e| LogError::decode(FOXGLOVE_ROS2_RAW_IMAGE, e))?;
     to_gray_into(encoding, false, width, height, step, data, &mut out.data)?;
-    out.frame_id.clear();
-    out.frame_id.push_str(frame);
-    out.width = width;
-    out.height = height;
-    out.stamp_ns = st;
+    out.set_header(frame, width, height, st);
     Ok(())
 }
 
