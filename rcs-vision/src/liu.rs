@@ -86,9 +86,11 @@ pub enum MotionModel {
 }
 
 /// Parameters of [`Liu`]. `Default` is the paper's real-time setting (five frames,
-/// 5x5x5 filters, derivatives to third order, translation plus expansion, 100% density)
-/// with a coarse-to-fine front end for motions above one pixel (two levels, three warp
-/// passes each).
+/// translation plus expansion, 100% density) with a coarse-to-fine front end for motions
+/// above one pixel (two levels, five warp passes each), and derivatives to second order
+/// on 3x3x5 filters: the paper's third-order terms on 5x5x5 filters measured no more
+/// accurate on RubberWhale or the Barron trees, at about twice the cost of the filters
+/// (`order = 3`, `support = 5` restore them).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LiuParams {
@@ -141,17 +143,17 @@ impl Default for LiuParams {
     fn default() -> Self {
         Self {
             frames: 5,
-            support: 5,
+            support: 3,
             sigma: 0.5,
             sigma_t: 0.8,
-            order: 3,
+            order: 2,
             model: MotionModel::TranslationExpansion,
             window_radius: 1,
             window_sigma: 1.0,
             levels: 2,
-            warps: 3,
+            warps: 5,
             subsample: 0,
-            confidence_scale: 1.0,
+            confidence_scale: 0.3,
             residual_scale: 0.1,
             fill_scale: 4.0,
             fill_sigma: 10.0,
@@ -1639,28 +1641,35 @@ mod tests {
             32,
         );
         let f = frames(&seq, 5);
-        let params = LiuParams {
-            levels: 1,
-            ..LiuParams::default()
-        };
-        let mut liu = Liu::new(params).unwrap();
-        // Every derivative, as the direct fit's equations read them all.
-        liu.bank
-            .apply_images_into(&f, mask_for(3, MotionModel::Affine), &mut liu.deriv)
-            .unwrap();
-        for im in [&mut liu.conf, &mut liu.expansion, &mut liu.u2, &mut liu.v2] {
-            im.resize(40, 32);
-        }
-        liu.fit_fast(40, 32);
-        let fast = (liu.u2.clone(), liu.v2.clone(), liu.expansion.clone());
-        liu.fit_direct(40, 32, false);
-        for (a, b) in [
-            (&fast.0, &liu.u2),
-            (&fast.1, &liu.v2),
-            (&fast.2, &liu.expansion),
-        ] {
-            for (p, q) in a.pixels().zip(b.pixels()) {
-                assert!((p - q).abs() < 2e-3 * (1.0 + q.abs()), "{p} vs {q}");
+        for (order, support) in [(3, 5), (2, 3), (1, 3)] {
+            let params = LiuParams {
+                levels: 1,
+                order,
+                support,
+                ..LiuParams::default()
+            };
+            let mut liu = Liu::new(params).unwrap();
+            // Every derivative the direct fit's equations read.
+            liu.bank
+                .apply_images_into(&f, mask_for(order, MotionModel::Affine), &mut liu.deriv)
+                .unwrap();
+            for im in [&mut liu.conf, &mut liu.expansion, &mut liu.u2, &mut liu.v2] {
+                im.resize(40, 32);
+            }
+            liu.fit_fast(40, 32);
+            let fast = (liu.u2.clone(), liu.v2.clone(), liu.expansion.clone());
+            liu.fit_direct(40, 32, false);
+            for (a, b) in [
+                (&fast.0, &liu.u2),
+                (&fast.1, &liu.v2),
+                (&fast.2, &liu.expansion),
+            ] {
+                for (p, q) in a.pixels().zip(b.pixels()) {
+                    assert!(
+                        (p - q).abs() < 2e-3 * (1.0 + q.abs()),
+                        "order {order}: {p} vs {q}"
+                    );
+                }
             }
         }
     }
@@ -1761,7 +1770,7 @@ mod tests {
         p.set("frames", "4").unwrap();
         assert!(p.validate().is_err());
         let p: LiuParams = serde_json_like();
-        assert_eq!(p.order, 3);
+        assert_eq!(p, LiuParams::default());
     }
 
     fn serde_json_like() -> LiuParams {

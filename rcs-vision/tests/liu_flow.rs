@@ -146,11 +146,13 @@ fn interior_aae(est: &Flow, truth: &Flow, margin: usize) -> f64 {
 #[test]
 fn recovers_translations_expansions_and_rotations() {
     let c = 24.0;
-    // One scale with iterative refinement (warps), filters and window of the paper's
-    // 5x5x5 scale (sigma 1), where the model's window moments matter most.
+    // One scale with iterative refinement (warps), filters (third order) and window of
+    // the paper's 5x5x5 scale (sigma 1), where the model's window moments matter most.
     let single = LiuParams {
         levels: 1,
         warps: 3,
+        support: 5,
+        order: 3,
         sigma: 1.0,
         window_radius: 2,
         window_sigma: 1.5,
@@ -177,6 +179,8 @@ fn recovers_translations_expansions_and_rotations() {
     let mut l = Liu::new(LiuParams {
         levels: 1,
         warps: 1,
+        support: 5,
+        order: 3,
         sigma: 1.0,
         window_radius: 2,
         window_sigma: 1.5,

@@ -30,7 +30,7 @@ fn rubberwhale_aae_at_full_density() -> anyhow::Result<()> {
         t0.elapsed().as_secs_f64() * 1e3
     );
     assert_eq!(e.density, 1.0);
-    // The target is 5.0 deg; the defaults measure 5.18 (a regression bound).
-    assert!(e.aae_deg <= 5.25, "AAE {} deg", e.aae_deg);
+    // The target: 5.0 deg (the defaults measure 4.99).
+    assert!(e.aae_deg <= 5.0, "AAE {} deg", e.aae_deg);
     Ok(())
 }
