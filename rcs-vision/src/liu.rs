@@ -1468,8 +1468,10 @@ impl GridFill {
                 2,
                 [gw, gh, gz],
             );
+            std::mem::swap(&mut self.uv, &mut self.uv_tmp);
             if first {
                 blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
+                std::mem::swap(&mut self.c, &mut self.c_tmp);
             }
             let (guv, gc) = (&self.uv, &self.c);
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
@@ -1528,8 +1530,8 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
 }
 
 /// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid of `lanes` interleaved
-/// values per cell along its three axes (zero outside), in place, with `tmp` of the same
-/// size. Each axis is one contiguous pass over the whole grid: the grid's margin cells
+/// values per cell along its three axes (zero outside), into `tmp` (of the same size; `g`
+/// is left as scratch). Each axis is one contiguous pass over the whole grid: the grid's margin cells
 /// (first and last along every axis) are zero before the pass along their axis, so the
 /// wrap-around between rows and planes adds nothing.
 fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
@@ -1538,7 +1540,6 @@ fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize;
     axis_pass(g, tmp, lanes);
     axis_pass(tmp, g, gw * lanes);
     axis_pass(g, tmp, gw * gh * lanes);
-    g.copy_from_slice(tmp);
 }
 
 /// `dst[i] = src[i] / 2 + (src[i - s] + src[i + s]) / 4`, zero outside.
