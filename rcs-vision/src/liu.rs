@@ -1346,6 +1346,8 @@ struct GridFill {
     uv_tmp: Vec<[f32; 2]>,
     c: Vec<f32>,
     c_tmp: Vec<f32>,
+    /// Per pixel: `(1 - c) / (sliced confidence)`, the same in every round.
+    inv: Vec<f32>,
 }
 
 /// Most intensity cells of the grid (the range scale grows for images of wider range).
@@ -1362,6 +1364,7 @@ impl GridFill {
             uv_tmp: Vec::new(),
             c: Vec::new(),
             c_tmp: Vec::new(),
+            inv: Vec::new(),
         }
     }
 
@@ -1475,20 +1478,33 @@ impl GridFill {
             }
             let (guv, gc) = (&self.uv, &self.c);
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
+            self.inv.resize(n, 0.0);
+            let inv = &mut self.inv[..n];
             for y in 0..h {
                 for x in 0..w {
                     let i = y * w + x;
-                    let mut acc = [0.0f32; 3];
-                    for (j, w0, w1) in corners(&self.layout, x, y, i) {
-                        let (p, q) = (guv[j], guv[j + 1]);
-                        acc[0] += w0 * p[0] + w1 * q[0];
-                        acc[1] += w0 * p[1] + w1 * q[1];
-                        acc[2] += w0 * gc[j] + w1 * gc[j + 1];
-                    }
                     let k = cs[i];
-                    let inv = (1.0 - k) / (acc[2] + 1e-6);
-                    us[i] = k * us[i] + inv * (acc[0] + 1e-6 * us[i]);
-                    vs[i] = k * vs[i] + inv * (acc[1] + 1e-6 * vs[i]);
+                    let mut acc = [0.0f32; 2];
+                    if first {
+                        // The sliced confidence, kept for the later rounds.
+                        let mut den = 0.0f32;
+                        for (j, w0, w1) in corners(&self.layout, x, y, i) {
+                            let (p, q) = (guv[j], guv[j + 1]);
+                            acc[0] += w0 * p[0] + w1 * q[0];
+                            acc[1] += w0 * p[1] + w1 * q[1];
+                            den += w0 * gc[j] + w1 * gc[j + 1];
+                        }
+                        inv[i] = (1.0 - k) / (den + 1e-6);
+                    } else {
+                        for (j, w0, w1) in corners(&self.layout, x, y, i) {
+                            let (p, q) = (guv[j], guv[j + 1]);
+                            acc[0] += w0 * p[0] + w1 * q[0];
+                            acc[1] += w0 * p[1] + w1 * q[1];
+                        }
+                    }
+                    let g = inv[i];
+                    us[i] = k * us[i] + g * (acc[0] + 1e-6 * us[i]);
+                    vs[i] = k * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
                 }
             }
         }
