@@ -26,8 +26,12 @@
 //!    consistency over time: noise does not persist, a moving object does);
 //! 5. thresholds the evidence with hysteresis (components of pixels above the low
 //!    threshold that hold a pixel above the high one), joins pixels within
-//!    `close_radius`, merges components whose boxes come within `merge_gap`, and
-//!    reports those large enough and seen for `min_age` frames ([`ImoDetections`]).
+//!    `2 close_radius + 1` whose evidence vectors agree (`split_cos`: vehicles that
+//!    touch in the image but move apart stay apart), merges agreeing components whose
+//!    boxes come within `merge_gap`, or that lie one behind the other along their
+//!    motion within `merge_gap_motion` (the leading and trailing edges of a vehicle
+//!    with a plain body), and reports those large enough and seen for `min_age`
+//!    frames ([`ImoDetections`]).
 //!
 //! Detection is qualitative: a vehicle driving straight along its line of sight at the
 //! speed of the ground around it is indistinguishable from the ground.
@@ -196,6 +200,13 @@ pub struct ImoParams {
     pub close_radius: usize,
     /// Components whose boxes come this close are merged, pixels at the working level.
     pub merge_gap: usize,
+    /// Pixels (and components) join only when their evidence vectors (the summed
+    /// residual normal flow) agree: cosine above this (-1: always).
+    pub split_cos: f32,
+    /// Components that agree in direction and lie one behind the other along it are
+    /// merged across gaps up to this, pixels at the working level (the leading and
+    /// trailing edges of a vehicle with a plain body).
+    pub merge_gap_motion: usize,
 }
 
 impl Default for ImoParams {
@@ -220,6 +231,8 @@ impl Default for ImoParams {
             min_age: 2,
             close_radius: 1,
             merge_gap: 4,
+            split_cos: 0.0,
+            merge_gap_motion: 16,
         }
     }
 }
@@ -320,6 +333,9 @@ impl ImoParams {
                 "must be in 0..=1",
             );
         }
+        if !(-1.0..=1.0).contains(&self.split_cos) {
+            return bad("split_cos", self.split_cos.to_string(), "must be in -1..=1");
+        }
         if self.min_area == 0 {
             return bad("min_area", "0".into(), "must be at least 1");
         }
@@ -354,6 +370,8 @@ impl ImoParams {
             "min_age" => self.min_age = num("min_age", value)?,
             "close_radius" => self.close_radius = num("close_radius", value)?,
             "merge_gap" => self.merge_gap = num("merge_gap", value)?,
+            "split_cos" => self.split_cos = num("split_cos", value)?,
+            "merge_gap_motion" => self.merge_gap_motion = num("merge_gap_motion", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -629,6 +647,8 @@ struct Comp {
     residual_n: usize,
     strong: bool,
     peak: f32,
+    vx: f32,
+    vy: f32,
     tight: PixelBox,
 }
 
@@ -643,6 +663,32 @@ impl Comp {
         self.residual_n += o.residual_n;
         self.strong |= o.strong;
         self.peak = self.peak.max(o.peak);
+        self.vx += o.vx;
+        self.vy += o.vy;
+    }
+
+    /// Whether two components lie one behind the other along their (common) motion,
+    /// within `gap`: the leading and trailing edges of one weakly textured vehicle.
+    fn in_line(&self, o: &Self, gap: usize) -> bool {
+        let (a, b) = (&self.bbox, &o.bbox);
+        let (vx, vy) = (self.vx + o.vx, self.vy + o.vy);
+        // Extents across the motion must overlap by half the smaller one's.
+        let (across, along) = if vx.abs() >= vy.abs() {
+            ((a.y0, a.y1, b.y0, b.y1), (a.x0, a.x1, b.x0, b.x1))
+        } else {
+            ((a.x0, a.x1, b.x0, b.x1), (a.y0, a.y1, b.y0, b.y1))
+        };
+        let overlap = across.1.min(across.3) as isize - across.0.max(across.2) as isize + 1;
+        let smaller = (across.1 - across.0).min(across.3 - across.2) as isize + 1;
+        let dist = along.0.max(along.2) as isize - along.1.min(along.3) as isize - 1;
+        2 * overlap >= smaller && dist <= gap as isize
+    }
+
+    /// Whether the summed evidence vectors of two components agree (cosine above
+    /// `cos_min`).
+    fn agrees(&self, o: &Self, cos_min: f32) -> bool {
+        let dot = self.vx * o.vx + self.vy * o.vy;
+        dot > cos_min * self.vx.hypot(self.vy) * o.vx.hypot(o.vy)
     }
 }
 
@@ -1089,80 +1135,54 @@ impl ImoDetector {
         Ok(())
     }
 
-    /// Pixels at or above the low threshold, dilated by `close_radius` into `flags`,
-    /// then 8-connected components into `labels` (root indices via `remap` into
-    /// `comps`, statistics over the undilated pixels only).
+    /// Components of the pixels at or above the low threshold into `labels` (root
+    /// indices via `remap` into `comps`): two such pixels join when they are within
+    /// `2 close_radius + 1` of each other (what a dilation by `close_radius` would
+    /// connect) and their evidence vectors agree (cosine above `split_cos`), so that
+    /// vehicles that touch in the image but move differently stay apart.
     fn flag_and_label(&mut self, w: usize, h: usize) {
         let (lo, hi, cr) = (
             self.params.evidence_low,
             self.params.evidence_high,
             self.params.close_radius,
         );
-        // Horizontal then vertical dilation (separable max), via `labels` as scratch.
+        let cos_min = self.params.split_cos;
         let on = |e: f32| e >= lo && e > 0.0;
-        for y in 0..h {
-            let ev = self.evidence.row(y);
-            let tmp = self.labels.row_mut(y);
-            let mut last = isize::MIN / 2;
-            for x in 0..w {
-                if on(ev[x]) {
-                    last = x as isize;
-                }
-                tmp[x] = u32::from(x as isize - last <= cr as isize);
-            }
-            let mut next = isize::MAX / 2;
-            for x in (0..w).rev() {
-                if on(ev[x]) {
-                    next = x as isize;
-                }
-                if next - (x as isize) <= cr as isize {
-                    tmp[x] = 1;
-                }
-            }
-        }
-        for y in 0..h {
-            let (a, b) = (y.saturating_sub(cr), (y + cr + 1).min(h));
-            for x in 0..w {
-                let mut on = 0u8;
-                for yy in a..b {
-                    if self.labels.get(x, yy) != 0 {
-                        on = 1;
-                        break;
-                    }
-                }
-                self.flags.set(x, y, on);
-            }
-        }
-        // Union-find labelling over the dilated flags.
+        let reach = 2 * cr + 1;
         self.parent.clear();
         self.parent.push(0);
         for y in 0..h {
             for x in 0..w {
-                if self.flags.get(x, y) == 0 {
+                let e = self.evidence.get(x, y);
+                if !on(e) {
                     self.labels.set(x, y, 0);
                     continue;
                 }
+                let (ex, ey) = (self.ev_x.get(x, y), self.ev_y.get(x, y));
                 let mut l = 0u32;
-                let neigh = [
-                    (x.wrapping_sub(1), y),
-                    (x.wrapping_sub(1), y.wrapping_sub(1)),
-                    (x, y.wrapping_sub(1)),
-                    (x + 1, y.wrapping_sub(1)),
-                ];
-                for (nx, ny) in neigh {
-                    if nx >= w || ny >= h {
-                        continue;
+                // Earlier pixels within `reach`: the rows above, then the left of this one.
+                let (xa, xb) = (x.saturating_sub(reach), (x + reach).min(w - 1));
+                for yy in y.saturating_sub(reach)..=y {
+                    let xe = if yy == y { x.saturating_sub(1) } else { xb };
+                    if yy == y && x == 0 {
+                        break;
                     }
-                    let n = self.labels.get(nx, ny);
-                    if n == 0 {
-                        continue;
-                    }
-                    if l == 0 {
-                        l = n;
-                    } else if n != l {
-                        let (a, b) = (find(&mut self.parent, l), find(&mut self.parent, n));
-                        if a != b {
-                            self.parent[a.max(b) as usize] = a.min(b);
+                    for xx in xa..=xe {
+                        let n = self.labels.get(xx, yy);
+                        if n == 0 {
+                            continue;
+                        }
+                        let dot = ex * self.ev_x.get(xx, yy) + ey * self.ev_y.get(xx, yy);
+                        if dot <= cos_min * e * self.evidence.get(xx, yy) {
+                            continue;
+                        }
+                        if l == 0 {
+                            l = n;
+                        } else if n != l {
+                            let (a, b) = (find(&mut self.parent, l), find(&mut self.parent, n));
+                            if a != b {
+                                self.parent[a.max(b) as usize] = a.min(b);
+                            }
                         }
                     }
                 }
@@ -1223,6 +1243,8 @@ impl ImoDetector {
                 }
                 c.strong |= ev[x] >= hi;
                 c.peak = c.peak.max(ev[x]);
+                c.vx += self.ev_x.get(x, y);
+                c.vy += self.ev_y.get(x, y);
             }
         }
     }
@@ -1235,12 +1257,19 @@ impl ImoDetector {
         self.groups.clear();
         self.groups.extend(0..n as u32);
         let gap = self.params.merge_gap;
+        let cos_min = self.params.split_cos;
+        let gap_motion = self.params.merge_gap_motion;
         for i in 0..n {
             if self.comps[i].area == 0 {
                 continue;
             }
             for j in i + 1..n {
-                if self.comps[j].area == 0 || !self.comps[i].bbox.near(&self.comps[j].bbox, gap) {
+                let (ci, cj) = (&self.comps[i], &self.comps[j]);
+                if cj.area == 0
+                    || !ci.agrees(cj, cos_min)
+                    || !(ci.bbox.near(&cj.bbox, gap)
+                        || (ci.agrees(cj, 0.7) && ci.in_line(cj, gap_motion)))
+                {
                     continue;
                 }
                 let (a, b) = (

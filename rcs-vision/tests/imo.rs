@@ -162,53 +162,116 @@ fn bad_input_is_a_clear_error() {
     assert!(p.set("nope", "1").is_err());
 }
 
-/// Object-level counts of the detector on one generated outdoor sequence: detections
-/// against truth boxes of vehicles of at least `MIN_TRUTH_AREA` pixels, matched at
-/// IoU >= 0.5, on frames `WARM_UP..frames`; a detection matching a smaller truth
-/// vehicle counts neither way.
-fn outdoor_score(seed: u64, frames: usize, params: &ImoParams) -> DetectionScore {
+/// Smallest truth vehicle scored, pixels.
+const MIN_TRUTH_AREA: usize = 60;
+
+/// The box vehicle `id` of frame `k` would cover if nothing hid it (its 3-D box's
+/// corners projected, clipped to the frame); `None` when it is out of view.
+fn unoccluded_box(
+    scene: &rcs_vision::outdoor::OutdoorScene,
+    k: usize,
+    id: usize,
+) -> Option<PixelBox> {
+    let v = scene.vehicles(k).nth(id)?;
+    let cam = scene.camera(k);
+    let (w, h) = scene.size();
+    let (c, s) = (v.heading_rad.cos(), v.heading_rad.sin());
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for (a, b, z) in [
+        (0.5, 0.5, 0.0),
+        (0.5, -0.5, 0.0),
+        (-0.5, 0.5, 0.0),
+        (-0.5, -0.5, 0.0),
+        (0.5, 0.5, 1.0),
+        (0.5, -0.5, 1.0),
+        (-0.5, 0.5, 1.0),
+        (-0.5, -0.5, 1.0),
+    ] {
+        let (l, wd) = (a * v.size_m[0], b * v.size_m[1]);
+        let p = [
+            v.position[0] + c * l - s * wd,
+            v.position[1] + s * l + c * wd,
+            z * v.size_m[2],
+        ];
+        let (u, q) = cam.project(&p)?;
+        (x0, y0, x1, y1) = (x0.min(u), y0.min(q), x1.max(u), y1.max(q));
+    }
+    let clip = |v: f64, n: usize| v.round().clamp(0.0, n as f64 - 1.0) as usize;
+    (x1 >= 0.0 && y1 >= 0.0 && x0 <= (w - 1) as f64 && y0 <= (h - 1) as f64).then(|| PixelBox {
+        x0: clip(x0, w),
+        y0: clip(y0, h),
+        x1: clip(x1, w),
+        y1: clip(y1, h),
+    })
+}
+
+/// The truth of one outdoor frame: boxes that are scored, and boxes that count
+/// neither way (vehicles under `MIN_TRUTH_AREA` pixels; with `ignore_occluded`
+/// also vehicles whose visible box is less than half the box they would cover
+/// unhidden, within the frame).
+fn outdoor_truth(
+    scene: &rcs_vision::outdoor::OutdoorScene,
+    k: usize,
+    labels: &Image<u8>,
+    ignore_occluded: bool,
+) -> (Vec<PixelBox>, Vec<PixelBox>) {
+    let (mut scored, mut ignored) = (Vec::new(), Vec::new());
+    for o in scene.truth_objects(&labels.view()) {
+        let b = PixelBox {
+            x0: o.x0,
+            y0: o.y0,
+            x1: o.x1,
+            y1: o.y1,
+        };
+        let hidden = ignore_occluded
+            && unoccluded_box(scene, k, o.id).is_some_and(|u| 2 * b.area() < u.area());
+        if o.area < MIN_TRUTH_AREA || hidden {
+            ignored.push(b);
+        } else {
+            scored.push(b);
+        }
+    }
+    (scored, ignored)
+}
+
+/// The outdoor scene of a seed (1 to 3 vehicles).
+fn outdoor_scene(seed: u64) -> rcs_vision::outdoor::OutdoorScene {
     use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
-    const MIN_TRUTH_AREA: usize = 60;
-    const WARM_UP: usize = 4;
-    let scene = OutdoorScene::new(OutdoorParams {
+    OutdoorScene::new(OutdoorParams {
         seed,
         vehicles: 1 + (seed % 3) as usize,
         ..Default::default()
     })
-    .unwrap();
+    .unwrap()
+}
+
+/// Object-level counts of the detector on one generated outdoor sequence: detections
+/// against the scored truth boxes ([`outdoor_truth`]), matched at IoU >= 0.5, on
+/// frames `WARM_UP..frames`; a detection matching an ignored truth vehicle counts
+/// neither way. Returns the strict score and the score with heavily occluded
+/// vehicles ignored.
+fn outdoor_score(seed: u64, frames: usize, params: &ImoParams) -> [DetectionScore; 2] {
+    const WARM_UP: usize = 4;
+    let scene = outdoor_scene(seed);
     let mut det = ImoDetector::new(params.clone()).unwrap();
     let mut out = ImoDetections::new();
-    let mut score = DetectionScore::default();
+    let mut score = [DetectionScore::default(); 2];
     for k in 0..frames {
         let (f, labels) = scene.render(k);
         det.process(&f.view(), &mut out).unwrap();
         if k < WARM_UP {
             continue;
         }
-        let truth = scene.truth_objects(&labels.view());
-        let to_box = |o: &rcs_vision::outdoor::TruthObject| PixelBox {
-            x0: o.x0,
-            y0: o.y0,
-            x1: o.x1,
-            y1: o.y1,
-        };
-        let big: Vec<PixelBox> = truth
-            .iter()
-            .filter(|o| o.area >= MIN_TRUTH_AREA)
-            .map(to_box)
-            .collect();
-        let small: Vec<PixelBox> = truth
-            .iter()
-            .filter(|o| o.area < MIN_TRUTH_AREA)
-            .map(to_box)
-            .collect();
-        let boxes: Vec<PixelBox> = out
-            .objects
-            .iter()
-            .map(|o| o.bbox)
-            .filter(|b| !small.iter().any(|s| s.iou(b) >= 0.5))
-            .collect();
-        score.add(&boxes, &big, 0.5);
+        for (i, sc) in score.iter_mut().enumerate() {
+            let (scored, ignored) = outdoor_truth(&scene, k, &labels, i == 1);
+            let boxes: Vec<PixelBox> = out
+                .objects
+                .iter()
+                .map(|o| o.bbox)
+                .filter(|b| !ignored.iter().any(|s| s.iou(b) >= 0.5))
+                .collect();
+            sc.add(&boxes, &scored, 0.5);
+        }
     }
     score
 }
@@ -236,41 +299,51 @@ fn outdoor_f1_table() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(30);
-    let mut halves = [DetectionScore::default(); 2];
-    println!("seed  half    tp  fp  fn  precision recall f1");
+    // [strict, occluded ignored] x [tuned, held out]
+    let mut halves = [[DetectionScore::default(); 2]; 2];
+    println!("seed  half    tp  fp  fn  precision recall f1   (occluded ignored: f1)");
     let only_odd = std::env::var("RCS_IMO_SEEDS").is_ok_and(|v| v == "odd");
     for seed in (1..=20u64).filter(|s| !only_odd || s % 2 == 1) {
-        let s = outdoor_score(seed, frames, &params);
+        let both = outdoor_score(seed, frames, &params);
         let half = (seed % 2 == 0) as usize;
-        let hs = &mut halves[half];
-        hs.true_positives += s.true_positives;
-        hs.false_positives += s.false_positives;
-        hs.false_negatives += s.false_negatives;
+        for (m, s) in both.iter().enumerate() {
+            let hs = &mut halves[m][half];
+            hs.true_positives += s.true_positives;
+            hs.false_positives += s.false_positives;
+            hs.false_negatives += s.false_negatives;
+        }
+        let s = both[0];
         println!(
-            "{seed:4}  {}  {:4} {:3} {:3}  {:.3}     {:.3}  {:.3}",
+            "{seed:4}  {}  {:4} {:3} {:3}  {:.3}     {:.3}  {:.3}  ({:.3})",
             ["tuned", "held "][half],
             s.true_positives,
             s.false_positives,
             s.false_negatives,
             s.precision(),
             s.recall(),
-            s.f1()
+            s.f1(),
+            both[1].f1()
         );
     }
     let fp: usize = (1..=20)
         .map(|seed| outdoor_static_reports(seed, frames))
         .sum();
     println!("scenes without vehicles, seeds 1-20: {fp} objects reported");
-    for (name, s) in ["tuned (odd seeds)", "held out (even seeds)"]
+    for (m, metric) in ["strict", "heavily occluded vehicles ignored"]
         .iter()
-        .zip(&halves)
+        .enumerate()
     {
-        println!(
-            "{name}: precision {:.3} recall {:.3} f1 {:.3} ({s:?})",
-            s.precision(),
-            s.recall(),
-            s.f1()
-        );
+        for (name, s) in ["tuned (odd seeds)", "held out (even seeds)"]
+            .iter()
+            .zip(&halves[m])
+        {
+            println!(
+                "{metric}, {name}: precision {:.3} recall {:.3} f1 {:.3} ({s:?})",
+                s.precision(),
+                s.recall(),
+                s.f1()
+            );
+        }
     }
 }
 
@@ -456,6 +529,157 @@ fn outdoor_static_scene_seen_from_a_moving_camera() {
 #[test]
 fn outdoor_vehicles_are_found() {
     // Seed 7 is one of the tuning seeds (one vehicle crossing the view).
-    let s = outdoor_score(7, 20, &ImoParams::default());
+    let s = outdoor_score(7, 20, &ImoParams::default())[0];
     assert!(s.f1() >= 0.6, "{s:?}");
+}
+
+/// Error classes of the detector on the tuned (odd) seeds: each missed truth vehicle
+/// and each false detection by its cause.
+/// `cargo test -p rcs-vision --release --test imo -- --ignored --nocapture outdoor_error_classes`
+#[test]
+#[ignore = "diagnostic, about 10 s"]
+fn outdoor_error_classes() {
+    let params = params_from_env();
+    let ignore_occluded = std::env::var("RCS_IMO_OCCLUDED").is_ok_and(|v| v == "ignore");
+    let seeds: Vec<u64> = match std::env::var("RCS_IMO_SEEDS").as_deref() {
+        Ok("even") => (2..=20).step_by(2).collect(),
+        _ => (1..=20).step_by(2).collect(),
+    };
+    // Misses: not detected, fragment (overlapping detections all smaller than half
+    // the truth), too big (the overlapping detection holds the truth but IoU < 0.5),
+    // merged (a detection overlapping two truth vehicles), other (misplaced, wrong
+    // shape). False detections: on no vehicle (above / below the horizon row), on a
+    // vehicle but not matched.
+    let mut miss = [0usize; 5];
+    let mut fals = [0usize; 3];
+    let mut tp = 0;
+    let mut truth_overlap = 0;
+    let mut ratios: Vec<(f64, f64)> = Vec::new();
+    for seed in seeds {
+        let scene = outdoor_scene(seed);
+        let mut det = ImoDetector::new(params.clone()).unwrap();
+        let mut out = ImoDetections::new();
+        for k in 0..30 {
+            let (f, labels) = scene.render(k);
+            det.process(&f.view(), &mut out).unwrap();
+            if k < 4 {
+                continue;
+            }
+            let (big, small) = outdoor_truth(&scene, k, &labels, ignore_occluded);
+            let dets: Vec<PixelBox> = out
+                .objects
+                .iter()
+                .map(|o| o.bbox)
+                .filter(|b| !small.iter().any(|s| s.iou(b) >= 0.5))
+                .collect();
+            // The horizon row: the topmost ground row (label-free estimate: the row of
+            // the far field split is internal; use the camera's horizon).
+            let cam = scene.camera(k);
+            let hor = cam.intrinsics.cy - cam.intrinsics.focal_px * 4f64.to_radians().tan();
+            let matched_t: Vec<bool> = big
+                .iter()
+                .map(|t| dets.iter().any(|d| d.iou(t) >= 0.5))
+                .collect();
+            tp += matched_t.iter().filter(|&&m| m).count();
+            for (i, a) in big.iter().enumerate() {
+                for b in &big[i + 1..] {
+                    if a.iou(b) > 0.0 {
+                        truth_overlap += 1;
+                    }
+                }
+            }
+            if std::env::var("RCS_IMO_DUMP").is_ok_and(|v| v == format!("{seed}:{k}")) {
+                dump_pgm("/tmp/imo3_frame.pgm", f.width(), f.height(), f.as_slice());
+                let ev = det.evidence();
+                let (w, h) = ev.size();
+                let px: Vec<u8> = (0..h)
+                    .flat_map(|y| {
+                        ev.row(y)
+                            .iter()
+                            .map(|&e| (e * 400.0).min(255.0) as u8)
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                dump_pgm("/tmp/imo3_ev.pgm", w, h, &px);
+                dump_pgm(
+                    "/tmp/imo3_mask.pgm",
+                    f.width(),
+                    f.height(),
+                    out.mask.as_slice(),
+                );
+                let lab: Vec<u8> = labels.as_slice().iter().map(|&l| l * 80).collect();
+                dump_pgm("/tmp/imo3_truth.pgm", f.width(), f.height(), &lab);
+            }
+            if std::env::var("RCS_IMO_VERBOSE").is_ok() {
+                println!("seed {seed} frame {k}: truth {big:?}\n   dets {dets:?}");
+            }
+            for (t, &m) in big.iter().zip(&matched_t) {
+                let over: Vec<&PixelBox> = dets.iter().filter(|d| d.iou(t) > 0.0).collect();
+                for d in &over {
+                    let dh = (d.y1 + 1 - d.y0) as f64 / (t.y1 + 1 - t.y0) as f64;
+                    let dw = (d.x1 + 1 - d.x0) as f64 / (t.x1 + 1 - t.x0) as f64;
+                    ratios.push((dw, dh));
+                }
+                if m {
+                    continue;
+                }
+                let class = if over.is_empty() {
+                    0
+                } else if over
+                    .iter()
+                    .any(|d| big.iter().filter(|t2| d.iou(t2) > 0.0).count() > 1)
+                {
+                    3
+                } else if over.iter().all(|d| d.area() * 2 < t.area()) {
+                    1
+                } else if over.iter().any(|d| d.area() > t.area()) {
+                    2
+                } else {
+                    4
+                };
+                miss[class] += 1;
+            }
+            for d in &dets {
+                if big.iter().any(|t| d.iou(t) >= 0.5) {
+                    continue;
+                }
+                if big.iter().any(|t| d.iou(t) > 0.0) {
+                    fals[2] += 1;
+                } else if (d.y0 as f64) < hor + 12.0 {
+                    fals[0] += 1;
+                } else {
+                    fals[1] += 1;
+                }
+            }
+        }
+    }
+    println!(
+        "tp {tp}; misses: not detected {}, fragment {}, too big {}, merged {}, other {}",
+        miss[0], miss[1], miss[2], miss[3], miss[4]
+    );
+    println!("pairs of truth boxes that overlap: {truth_overlap}");
+    println!(
+        "false: near/above horizon {}, ground {}, on a vehicle unmatched {}",
+        fals[0], fals[1], fals[2]
+    );
+    let mut ws: Vec<f64> = ratios.iter().map(|r| r.0).collect();
+    let mut hs: Vec<f64> = ratios.iter().map(|r| r.1).collect();
+    ws.sort_by(f64::total_cmp);
+    hs.sort_by(f64::total_cmp);
+    let q = |v: &[f64], f: f64| v.get((v.len() as f64 * f) as usize).copied().unwrap_or(0.0);
+    println!(
+        "overlapping detection / truth: width q25 {:.2} q50 {:.2} q75 {:.2}; height q25 {:.2} q50 {:.2} q75 {:.2}",
+        q(&ws, 0.25),
+        q(&ws, 0.5),
+        q(&ws, 0.75),
+        q(&hs, 0.25),
+        q(&hs, 0.5),
+        q(&hs, 0.75)
+    );
+}
+
+fn dump_pgm(path: &str, w: usize, h: usize, px: &[u8]) {
+    let mut b = format!("P5\n{w} {h}\n255\n").into_bytes();
+    b.extend_from_slice(px);
+    std::fs::write(path, b).unwrap();
 }
