@@ -234,6 +234,15 @@ fn outdoor_truth(
     (scored, ignored)
 }
 
+/// The boxes of the detections that do not match an ignored truth vehicle.
+fn scored_detections(out: &ImoDetections, ignored: &[PixelBox]) -> Vec<PixelBox> {
+    out.objects
+        .iter()
+        .map(|o| o.bbox)
+        .filter(|b| !ignored.iter().any(|s| s.iou(b) >= 0.5))
+        .collect()
+}
+
 /// The outdoor scene of a seed (1 to 3 vehicles).
 fn outdoor_scene(seed: u64) -> rcs_vision::outdoor::OutdoorScene {
     use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
@@ -264,13 +273,7 @@ fn outdoor_score(seed: u64, frames: usize, params: &ImoParams) -> [DetectionScor
         }
         for (i, sc) in score.iter_mut().enumerate() {
             let (scored, ignored) = outdoor_truth(&scene, k, &labels, i == 1);
-            let boxes: Vec<PixelBox> = out
-                .objects
-                .iter()
-                .map(|o| o.bbox)
-                .filter(|b| !ignored.iter().any(|s| s.iou(b) >= 0.5))
-                .collect();
-            sc.add(&boxes, &scored, 0.5);
+            sc.add(&scored_detections(&out, &ignored), &scored, 0.5);
         }
     }
     score
@@ -292,7 +295,7 @@ fn params_from_env() -> ImoParams {
 /// `cargo test -p rcs-vision --test imo -- --ignored --nocapture outdoor_f1_table`
 /// (`RCS_IMO_SET` overrides parameters, `RCS_IMO_FRAMES` the frames per seed).
 #[test]
-#[ignore = "about 20 s: the full table"]
+#[ignore = "about 60 s: the full table"]
 fn outdoor_f1_table() {
     let params = params_from_env();
     let frames: usize = std::env::var("RCS_IMO_FRAMES")
@@ -566,14 +569,8 @@ fn outdoor_error_classes() {
                 continue;
             }
             let (big, small) = outdoor_truth(&scene, k, &labels, ignore_occluded);
-            let dets: Vec<PixelBox> = out
-                .objects
-                .iter()
-                .map(|o| o.bbox)
-                .filter(|b| !small.iter().any(|s| s.iou(b) >= 0.5))
-                .collect();
-            // The horizon row: the topmost ground row (label-free estimate: the row of
-            // the far field split is internal; use the camera's horizon).
+            let dets = scored_detections(&out, &small);
+            // The horizon row of the unshaken camera (pitched down 4 degrees).
             let cam = scene.camera(k);
             let hor = cam.intrinsics.cy - cam.intrinsics.focal_px * 4f64.to_radians().tan();
             let matched_t: Vec<bool> = big
