@@ -5,7 +5,9 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::image::Image;
-use rcs_vision::stabilize::{Similarity, StabilizeParams, Stabilizer};
+use rcs_vision::stabilize::{
+    MotionEstimator, Similarity, StabilizeParams, Stabilizer, warp_similarity_into,
+};
 use rcs_vision::synthetic::{SplitMix64, Texture};
 use std::hint::black_box;
 
@@ -39,6 +41,22 @@ fn thread_cpu_ns() -> Option<u64> {
     s.split_whitespace().next()?.parse().ok()
 }
 
+/// Median over 15 rounds of the thread CPU time per frame of `f` over `frames` (after
+/// one warm-up round), milliseconds; `None` without a thread clock.
+fn cpu_ms_per_frame(frames: &[Image<u8>], mut f: impl FnMut(&Image<u8>)) -> Option<f64> {
+    thread_cpu_ns()?;
+    frames.iter().for_each(&mut f);
+    let mut per_frame: Vec<f64> = (0..15)
+        .map(|_| {
+            let t0 = thread_cpu_ns().unwrap_or(0);
+            frames.iter().for_each(&mut f);
+            (thread_cpu_ns().unwrap_or(0) - t0) as f64 / frames.len() as f64
+        })
+        .collect();
+    per_frame.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    Some(per_frame[7] / 1e6)
+}
+
 fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
     let (w, h) = frames[0].size();
     let mut stab = Stabilizer::new(StabilizeParams::default()).unwrap();
@@ -47,23 +65,34 @@ fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
     for f in frames {
         stab.process(&f.view(), &mut out.view_mut()).unwrap();
     }
-    // CPU time per frame: median of 15 rounds over the whole sequence.
-    if thread_cpu_ns().is_some() {
-        let mut per_frame: Vec<f64> = (0..15)
-            .map(|_| {
-                let t0 = thread_cpu_ns().unwrap_or(0);
-                for f in frames {
-                    black_box(stab.process(&f.view(), &mut out.view_mut()).unwrap());
-                }
-                (thread_cpu_ns().unwrap_or(0) - t0) as f64 / frames.len() as f64
-            })
-            .collect();
-        per_frame.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        let ms = per_frame[7] / 1e6;
+    // CPU time per frame: median of 15 rounds over the whole sequence; then the two
+    // halves alone (registration, and the warp by a typical correction).
+    if let Some(ms) = cpu_ms_per_frame(frames, |f| {
+        black_box(stab.process(&f.view(), &mut out.view_mut()).unwrap());
+    }) {
         println!(
             "{name}: cpu {ms:.4} ms/frame = {:.0} frames/s (median of 15 rounds)",
             1e3 / ms
         );
+        let mut est = MotionEstimator::new(StabilizeParams::default()).unwrap();
+        let reg = cpu_ms_per_frame(frames, |f| {
+            black_box(est.estimate(&f.view()).unwrap());
+        })
+        .unwrap_or(0.0);
+        let m = Similarity::about(
+            1.002,
+            0.4f64.to_radians(),
+            3.3,
+            -2.7,
+            w as f64 / 2.0,
+            h as f64 / 2.0,
+        );
+        let warp = cpu_ms_per_frame(frames, |f| {
+            warp_similarity_into(&f.view(), &m, &mut out.view_mut(), 0);
+            black_box(&out);
+        })
+        .unwrap_or(0.0);
+        println!("{name}: cpu registration {reg:.4} ms, warp {warp:.4} ms");
     }
     c.bench_function(name, |b| {
         b.iter(|| {

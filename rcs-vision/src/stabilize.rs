@@ -41,6 +41,8 @@ use crate::error::{Result, VisionError, parse_param as parse};
 use crate::image::{Image, ImageView, ImageViewMut, check_size};
 use crate::synthetic::{Affine2, SplitMix64};
 
+mod warp;
+
 /// A 2-D similarity `p' = s R(angle) p + t`, stored as `a = s cos(angle)`,
 /// `b = s sin(angle)`: `x' = a x - b y + tx`, `y' = b x + a y + ty`. A positive angle
 /// turns +x towards +y (clockwise on screen), as [`Affine2::rotation_about`].
@@ -423,40 +425,40 @@ impl StabilizeParams {
 // Kernels (u8, integer arithmetic).
 
 /// 3x3 binomial smoothing ((1 2 1) x (1 2 1) / 16) of an 8-bit image, replicated
-/// borders. `row_tmp` is scratch of at least `3 * width` elements.
+/// borders. `row_tmp` is scratch (resized to the width). Vertical pass first, into one
+/// row of sums, then the horizontal pass: both are slice-wise loops that vectorize.
 fn binomial3_into(src: &ImageView<'_, u8>, dst: &mut Image<u8>, row_tmp: &mut Vec<u16>) {
     let (w, h) = src.size();
     dst.resize(w, h);
     if w == 0 || h == 0 {
         return;
     }
-    row_tmp.resize(3 * w, 0);
-    let hpass = |row: &[u8], out: &mut [u16]| {
-        if w == 1 {
-            out[0] = 4 * row[0] as u16;
-            return;
-        }
-        out[0] = 3 * row[0] as u16 + row[1] as u16;
-        for x in 1..w - 1 {
-            out[x] = row[x - 1] as u16 + 2 * row[x] as u16 + row[x + 1] as u16;
-        }
-        out[w - 1] = row[w - 2] as u16 + 3 * row[w - 1] as u16;
-    };
-    let (t0, rest) = row_tmp.split_at_mut(w);
-    let (t1, t2) = rest.split_at_mut(w);
-    let t2 = &mut t2[..w];
-    // Rolling three horizontally filtered rows: above (t0), centre (t1), below (t2).
-    hpass(src.row(0), t1);
-    t0.copy_from_slice(t1);
+    row_tmp.resize(w, 0);
+    let v = &mut row_tmp[..w];
     for y in 0..h {
-        let below = src.row((y + 1).min(h - 1));
-        hpass(below, t2);
-        let out = dst.row_mut(y);
-        for x in 0..w {
-            out[x] = ((t0[x] + 2 * t1[x] + t2[x] + 8) >> 4) as u8;
+        let (a, b, c) = (
+            src.row(y.saturating_sub(1)),
+            src.row(y),
+            src.row((y + 1).min(h - 1)),
+        );
+        for (((o, &a), &b), &c) in v.iter_mut().zip(a).zip(b).zip(c) {
+            *o = a as u16 + 2 * b as u16 + c as u16;
         }
-        t0.copy_from_slice(t1);
-        t1.copy_from_slice(t2);
+        let out = dst.row_mut(y);
+        if w == 1 {
+            out[0] = ((4 * v[0] + 8) >> 4) as u8;
+            continue;
+        }
+        out[0] = ((3 * v[0] + v[1] + 8) >> 4) as u8;
+        out[w - 1] = ((v[w - 2] + 3 * v[w - 1] + 8) >> 4) as u8;
+        for (((o, &l), &m), &r) in out[1..w - 1]
+            .iter_mut()
+            .zip(&v[..w - 2])
+            .zip(&v[1..w - 1])
+            .zip(&v[2..])
+        {
+            *o = ((l + 2 * m + r + 8) >> 4) as u8;
+        }
     }
 }
 
@@ -466,13 +468,16 @@ fn box_down2_into(src: &Image<u8>, dst: &mut Image<u8>) {
     let (w, h) = (src.width() / 2, src.height() / 2);
     dst.resize(w, h);
     for y in 0..h {
-        let r0 = src.row(2 * y);
-        let r1 = src.row(2 * y + 1);
+        let r0 = &src.row(2 * y)[..2 * w];
+        let r1 = &src.row(2 * y + 1)[..2 * w];
         let out = dst.row_mut(y);
-        for x in 0..w {
-            let s =
-                r0[2 * x] as u16 + r0[2 * x + 1] as u16 + r1[2 * x] as u16 + r1[2 * x + 1] as u16;
-            out[x] = ((s + 2) >> 2) as u8;
+        for ((o, a), b) in out
+            .iter_mut()
+            .zip(r0.chunks_exact(2))
+            .zip(r1.chunks_exact(2))
+        {
+            let s = a[0] as u16 + a[1] as u16 + b[0] as u16 + b[1] as u16;
+            *o = ((s + 2) >> 2) as u8;
         }
     }
 }
@@ -495,113 +500,15 @@ pub(crate) fn sample_u8_clamped(src: &ImageView<'_, u8>, sx: f64, sy: f64) -> f6
 /// Bilinear warp of an 8-bit image by a similarity: `dst(p) = src(src_from_dst(p))`,
 /// pixel centres at integer coordinates. Destination pixels whose source falls outside
 /// the image by more than half a pixel get `fill`; those within half a pixel of the
-/// border are sampled with replicated borders. 8-bit fixed-point weights; allocates
-/// nothing.
+/// border are sampled with replicated borders. 16.16 fixed-point positions, 8-bit
+/// weights; rows are split into runs that vectorize. Allocates nothing.
 pub fn warp_similarity_into(
     src: &ImageView<'_, u8>,
     src_from_dst: &Similarity,
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
 ) {
-    let (sw, sh) = src.size();
-    let (dw, dh) = dst.size();
-    if dw == 0 || dh == 0 {
-        return;
-    }
-    if sw < 2 || sh < 2 || !src_from_dst.is_finite() {
-        dst.fill(fill);
-        return;
-    }
-    const ONE: f64 = 65536.0;
-    let m = src_from_dst;
-    let ax = (m.a * ONE).round() as i64;
-    let ay = (m.b * ONE).round() as i64;
-    let max_x = ((sw - 1) as i64) << 16; // exclusive bound for the fast path
-    let max_y = ((sh - 1) as i64) << 16;
-    let lo_x = -(1i64 << 15);
-    let lo_y = -(1i64 << 15);
-    let hi_x = ((sw as i64) << 16) - (1 << 15);
-    let hi_y = ((sh as i64) << 16) - (1 << 15);
-    for y in 0..dh {
-        let (x0, y0) = m.apply(0.0, y as f64);
-        let fx0 = (x0 * ONE).round() as i64;
-        let fy0 = (y0 * ONE).round() as i64;
-        let inside = |x: i64| {
-            let fx = fx0 + ax * x;
-            let fy = fy0 + ay * x;
-            (0..max_x).contains(&fx) && (0..max_y).contains(&fy)
-        };
-        // The fast range: where all four neighbours are inside. Coordinates are linear
-        // in x, so the range is an interval; find it from the reals, then fix it up in
-        // fixed point.
-        let (mut xa, mut xb) = (0i64, dw as i64 - 1);
-        let clip = |start: i64, step: i64, hi: i64, xa: &mut i64, xb: &mut i64| {
-            if step == 0 {
-                if !(0..hi).contains(&start) {
-                    *xa = 1;
-                    *xb = 0;
-                }
-            } else {
-                let t0 = (0 - start) as f64 / step as f64;
-                let t1 = (hi - 1 - start) as f64 / step as f64;
-                let (lo, hi) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
-                *xa = (*xa).max(lo.ceil() as i64);
-                *xb = (*xb).min(hi.floor() as i64);
-            }
-        };
-        clip(fx0, ax, max_x, &mut xa, &mut xb);
-        clip(fy0, ay, max_y, &mut xa, &mut xb);
-        while xa <= xb && !inside(xa) {
-            xa += 1;
-        }
-        while xb >= xa && !inside(xb) {
-            xb -= 1;
-        }
-        let out = dst.row_mut(y);
-        let slow = |x: usize| -> u8 {
-            let fx = fx0 + ax * x as i64;
-            let fy = fy0 + ay * x as i64;
-            if fx < lo_x || fx >= hi_x || fy < lo_y || fy >= hi_y {
-                return fill;
-            }
-            let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
-            v.round().clamp(0.0, 255.0) as u8
-        };
-        if xa > xb {
-            for (x, o) in out.iter_mut().enumerate() {
-                *o = slow(x);
-            }
-            continue;
-        }
-        let (xa, xb) = (xa as usize, xb as usize);
-        for (x, o) in out[..xa].iter_mut().enumerate() {
-            *o = slow(x);
-        }
-        for (x, o) in out.iter_mut().enumerate().skip(xb + 1) {
-            *o = slow(x);
-        }
-        let mut fx = fx0 + ax * xa as i64;
-        let mut fy = fy0 + ay * xa as i64;
-        let mut cur_y = usize::MAX;
-        let mut r0: &[u8] = &[];
-        let mut r1: &[u8] = &[];
-        for o in &mut out[xa..=xb] {
-            let xi = (fx >> 16) as usize;
-            let yi = (fy >> 16) as usize;
-            if yi != cur_y {
-                cur_y = yi;
-                r0 = src.row(yi);
-                r1 = src.row(yi + 1);
-            }
-            let wx = ((fx >> 8) & 0xff) as u32;
-            let wy = ((fy >> 8) & 0xff) as u32;
-            let top = r0[xi] as u32 * (256 - wx) + r0[xi + 1] as u32 * wx;
-            let bot = r1[xi] as u32 * (256 - wx) + r1[xi + 1] as u32 * wx;
-            *o = ((top * (256 - wy) + bot * wy + 32768) >> 16) as u8;
-            fx += ax;
-            fy += ay;
-        }
-    }
+    warp::warp_fast(src, src_from_dst, dst, fill);
 }
 
 /// Inter-frame transformation fidelity: the mean PSNR (dB) between consecutive frames
@@ -807,6 +714,21 @@ fn robust_fit(
 // ---------------------------------------------------------------------------------------
 // Feature detection and matching.
 
+/// Scratch of [`match_patch`].
+#[derive(Debug, Default)]
+struct MatchScratch {
+    /// SSD per shift, `nx * ny`.
+    ssd: Vec<i32>,
+    /// The current frame's patch, `side * side`.
+    patch: Vec<i16>,
+    /// The previous frame's search window, rows of `stride` (padded with zeros so
+    /// whole blocks of shifts can be read).
+    window: Vec<u8>,
+}
+
+/// Shifts per SSD block: the accumulators of one block are one vector.
+const SHIFT_LANES: usize = 8;
+
 /// Patch SSD search. Finds where the `2r+1` square patch of `cur` centred at (cx, cy)
 /// is in `prev`, searching shifts of up to `search` around (qx, qy). Returns the
 /// subpixel position in `prev`, or `None` when the window leaves the image or the best
@@ -821,7 +743,7 @@ fn match_patch(
     qy: isize,
     r: usize,
     search: usize,
-    ssd: &mut Vec<i32>,
+    scratch: &mut MatchScratch,
 ) -> Option<(f64, f64)> {
     let (w, h) = (prev.width() as isize, prev.height() as isize);
     let (ri, si) = (r as isize, search as isize);
@@ -834,69 +756,17 @@ fn match_patch(
     }
     let nx = (dx_hi - dx_lo + 1) as usize;
     let ny = (dy_hi - dy_lo + 1) as usize;
-    ssd.clear();
-    ssd.resize(nx * ny, 0);
     let side = 2 * r + 1;
-    let x_start = (qx + dx_lo - ri) as usize;
-    // Displacements in chunks of eight (fixed-size arrays vectorize); a chunk that would
-    // run past the image is moved left to overlap the previous one.
-    const CHUNK: usize = 8;
-    let row_len = prev.width();
-    let chunked = x_start + CHUNK.max(nx) + side - 1 <= row_len || nx >= CHUNK;
-    for (k, dy) in (dy_lo..=dy_hi).enumerate() {
-        let acc_row = &mut ssd[k * nx..(k + 1) * nx];
-        if chunked {
-            let mut c0 = 0;
-            while c0 < nx {
-                let start = if x_start + c0 + CHUNK + side - 1 > row_len || c0 + CHUNK > nx {
-                    nx.saturating_sub(CHUNK).min(c0)
-                } else {
-                    c0
-                };
-                let start = if x_start + start + CHUNK + side - 1 > row_len {
-                    row_len - (CHUNK + side - 1) - x_start
-                } else {
-                    start
-                };
-                let mut acc = [0i32; CHUNK];
-                for j in 0..side {
-                    let crow = &cur.row(cy + j - r)[cx - r..cx - r + side];
-                    let prow = &prev.row((qy + dy + j as isize - ri) as usize)
-                        [x_start + start..x_start + start + CHUNK + side - 1];
-                    for (i, &c) in crow.iter().enumerate() {
-                        let c = c as i32;
-                        let win: &[u8; CHUNK] = match prow[i..i + CHUNK].try_into() {
-                            Ok(w) => w,
-                            Err(_) => continue,
-                        };
-                        for (a, &p) in acc.iter_mut().zip(win) {
-                            let d = c - p as i32;
-                            *a += d * d;
-                        }
-                    }
-                }
-                for (t, &a) in acc.iter().enumerate() {
-                    if start + t < nx {
-                        acc_row[start + t] = a;
-                    }
-                }
-                c0 = start + CHUNK;
-            }
-        } else {
-            for j in 0..side {
-                let crow = &cur.row(cy + j - r)[cx - r..cx - r + side];
-                let prow = &prev.row((qy + dy + j as isize - ri) as usize)
-                    [x_start..x_start + nx + side - 1];
-                for (i, &c) in crow.iter().enumerate() {
-                    let c = c as i32;
-                    for (a, &p) in acc_row.iter_mut().zip(&prow[i..i + nx]) {
-                        let d = c - p as i32;
-                        *a += d * d;
-                    }
-                }
-            }
-        }
-    }
+    ssd_search(
+        cur,
+        prev,
+        (cx - r, cy - r),
+        side,
+        (qx + dx_lo - ri, qy + dy_lo - ri),
+        (nx, ny),
+        scratch,
+    );
+    let ssd = &scratch.ssd;
     let (mut best, mut bi) = (i32::MAX, 0usize);
     for (i, &s) in ssd.iter().enumerate() {
         if s < best {
@@ -916,6 +786,58 @@ fn match_patch(
         (qx + dx_lo + kx as isize) as f64 + ox,
         (qy + dy_lo + ky as isize) as f64 + oy,
     ))
+}
+
+/// `scratch.ssd[k * nx + i]`: the sum of squared differences between the `side`
+/// square of `cur` at `(px, py)` (top-left) and that of `prev` at `(wx + i, wy + k)`,
+/// for `i < nx`, `k < ny`; every square must lie inside its image. Integer arithmetic
+/// on 16-bit differences, blocks of [`SHIFT_LANES`] shifts that vectorize.
+fn ssd_search(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    (px, py): (usize, usize),
+    side: usize,
+    (wx, wy): (isize, isize),
+    (nx, ny): (usize, usize),
+    scratch: &mut MatchScratch,
+) {
+    let (wx, wy) = (wx as usize, wy as usize);
+    let blocks = nx.div_ceil(SHIFT_LANES);
+    let stride = blocks * SHIFT_LANES + side - 1;
+    let (cols, rows) = (nx + side - 1, ny + side - 1);
+    let MatchScratch { ssd, patch, window } = scratch;
+    window.clear();
+    window.resize(stride * rows, 0);
+    for (j, dst) in window.chunks_exact_mut(stride).enumerate() {
+        dst[..cols].copy_from_slice(&prev.row(wy + j)[wx..wx + cols]);
+    }
+    patch.clear();
+    for j in 0..side {
+        patch.extend(cur.row(py + j)[px..px + side].iter().map(|&v| v as i16));
+    }
+    ssd.clear();
+    ssd.resize(nx * ny, 0);
+    for (k, out) in ssd.chunks_exact_mut(nx).enumerate() {
+        for b in 0..blocks {
+            let x0 = b * SHIFT_LANES;
+            let mut acc = [0i32; SHIFT_LANES];
+            for (j, prow) in patch.chunks_exact(side).enumerate() {
+                let wrow =
+                    &window[(k + j) * stride + x0..(k + j) * stride + x0 + SHIFT_LANES + side - 1];
+                for (i, &c) in prow.iter().enumerate() {
+                    let Ok(win) = <&[u8; SHIFT_LANES]>::try_from(&wrow[i..i + SHIFT_LANES]) else {
+                        continue;
+                    };
+                    for (a, &p) in acc.iter_mut().zip(win) {
+                        let d = c - p as i16;
+                        *a += d as i32 * d as i32;
+                    }
+                }
+            }
+            let n = SHIFT_LANES.min(nx - x0);
+            out[x0..x0 + n].copy_from_slice(&acc[..n]);
+        }
+    }
 }
 
 /// The stationary point of the second-order surface least-squares fitted to the 3x3
@@ -975,12 +897,13 @@ pub struct MotionEstimator {
     row_tmp: Vec<u16>,
     response: Image<f32>,
     sums: [Image<i32>; 3],
-    box_tmp: Vec<i32>,
+    box_tmp: Image<i32>,
     cells: Vec<(f32, usize, usize)>,
+    cell_best: Vec<(f32, usize, usize)>,
     features: Vec<(usize, usize, bool)>,
     matches: Vec<Match>,
     weights: Vec<f64>,
-    ssd: Vec<i32>,
+    scratch: MatchScratch,
     rng: SplitMix64,
     failed: bool,
 }
@@ -1002,12 +925,13 @@ impl MotionEstimator {
             row_tmp: Vec::new(),
             response: Image::new(0, 0),
             sums: [Image::new(0, 0), Image::new(0, 0), Image::new(0, 0)],
-            box_tmp: Vec::new(),
+            box_tmp: Image::new(0, 0),
             cells: Vec::new(),
+            cell_best: Vec::new(),
             features: Vec::new(),
             matches: Vec::new(),
             weights: Vec::new(),
-            ssd: Vec::new(),
+            scratch: MatchScratch::default(),
             rng,
             failed: false,
         })
@@ -1164,34 +1088,30 @@ impl MotionEstimator {
             box5_in_place(s, &mut self.box_tmp);
         }
         self.response.resize(w, h);
-        let mut max_resp = 0.0f32;
         for y in margin..h - margin {
             let (sxx, syy, sxy) = (
-                self.sums[0].row(y),
-                self.sums[1].row(y),
-                self.sums[2].row(y),
+                &self.sums[0].row(y)[margin..w - margin],
+                &self.sums[1].row(y)[margin..w - margin],
+                &self.sums[2].row(y)[margin..w - margin],
             );
-            let out = self.response.row_mut(y);
-            for x in margin..w - margin {
-                let (a, c, b) = (sxx[x] as f32, syy[x] as f32, sxy[x] as f32);
+            let out = &mut self.response.row_mut(y)[margin..w - margin];
+            for (((o, &a), &c), &b) in out.iter_mut().zip(sxx).zip(syy).zip(sxy) {
+                let (a, c, b) = (a as f32, c as f32, b as f32);
                 let half_tr = 0.5 * (a + c);
                 let d = (0.25 * (a - c) * (a - c) + b * b).sqrt();
-                let r = half_tr - d;
-                out[x] = r;
-                max_resp = max_resp.max(r);
+                *o = half_tr - d;
             }
         }
-        if max_resp <= 0.0 {
-            return;
-        }
-        let min_resp = p.min_response_ratio as f32 * max_resp;
         let (uw, uh) = (w - 2 * margin, h - 2 * margin);
         let strips = p.strips.min(uw);
         let cells = p.cells_per_strip.min(uh);
+        // Each cell's maximum (the cells tile the usable area, so the largest of them is
+        // the image's).
+        self.cell_best.clear();
+        let mut max_resp = 0.0f32;
         for s in 0..strips {
             let xa = margin + s * uw / strips;
             let xb = margin + (s + 1) * uw / strips;
-            self.cells.clear();
             for c in 0..cells {
                 let ya = margin + c * uh / cells;
                 let yb = margin + (c + 1) * uh / cells;
@@ -1204,6 +1124,17 @@ impl MotionEstimator {
                         }
                     }
                 }
+                max_resp = max_resp.max(best.0);
+                self.cell_best.push(best);
+            }
+        }
+        if max_resp <= 0.0 {
+            return;
+        }
+        let min_resp = p.min_response_ratio as f32 * max_resp;
+        for s in 0..strips {
+            self.cells.clear();
+            for &best in &self.cell_best[s * cells..(s + 1) * cells] {
                 if best.0 > min_resp {
                     let yf = (best.2 as f64 + 0.5) / h as f64 - p.horizon_fraction;
                     let weight = 1.0 + p.horizon_weight * (-yf * yf / (2.0 * 0.1 * 0.1)).exp();
@@ -1240,7 +1171,8 @@ impl MotionEstimator {
             }
             let (qx, qy) = model.apply(cx as f64, cy as f64);
             let (qx, qy) = (qx.round() as isize, qy.round() as isize);
-            if let Some((mx, my)) = match_patch(cur, prev, cx, cy, qx, qy, r, search, &mut self.ssd)
+            if let Some((mx, my)) =
+                match_patch(cur, prev, cx, cy, qx, qy, r, search, &mut self.scratch)
             {
                 self.matches.push(Match {
                     x: cx as f64,
@@ -1311,39 +1243,46 @@ impl MotionEstimator {
     }
 }
 
-/// 5x5 box sum in place (zero outside), separable running sums.
-fn box5_in_place(img: &mut Image<i32>, tmp: &mut Vec<i32>) {
+/// 5x5 box sum in place (zero outside), separable: horizontal into `tmp`, vertical
+/// back; slice-wise sums that vectorize.
+fn box5_in_place(img: &mut Image<i32>, tmp: &mut Image<i32>) {
     let (w, h) = img.size();
-    tmp.resize(w.max(h), 0);
+    tmp.resize(w, h);
     for y in 0..h {
-        let row = img.row_mut(y);
-        tmp[..w].copy_from_slice(row);
-        for (x, o) in row.iter_mut().enumerate() {
-            let lo = x.saturating_sub(2);
-            let hi = (x + 2).min(w - 1);
-            *o = tmp[lo..=hi].iter().sum();
+        let src = img.row(y);
+        let out = tmp.row_mut(y);
+        let edge = |x: usize| -> i32 { src[x.saturating_sub(2)..=(x + 2).min(w - 1)].iter().sum() };
+        if w < 5 {
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = edge(x);
+            }
+            continue;
+        }
+        for x in [0, 1, w - 2, w - 1] {
+            out[x] = edge(x);
+        }
+        for (((((o, &a), &b), &c), &d), &e) in out[2..w - 2]
+            .iter_mut()
+            .zip(&src[..w - 4])
+            .zip(&src[1..w - 3])
+            .zip(&src[2..w - 2])
+            .zip(&src[3..w - 1])
+            .zip(&src[4..])
+        {
+            *o = a + b + c + d + e;
         }
     }
-    // Vertical: a running sum down each column (the top level is small).
-    let data = img.as_mut_slice();
-    let mut col = std::mem::take(tmp);
-    col.resize(h, 0);
-    for x in 0..w {
-        for y in 0..h {
-            col[y] = data[y * w + x];
-        }
-        let mut s: i32 = col[..h.min(3)].iter().sum();
-        for y in 0..h {
-            data[y * w + x] = s;
-            if y + 3 < h {
-                s += col[y + 3];
-            }
-            if y >= 2 {
-                s -= col[y - 2];
+    for y in 0..h {
+        let out = img.row_mut(y);
+        out.copy_from_slice(tmp.row(y));
+        for yy in y.saturating_sub(2)..=(y + 2).min(h - 1) {
+            if yy != y {
+                for (o, &t) in out.iter_mut().zip(tmp.row(yy)) {
+                    *o += t;
+                }
             }
         }
     }
-    *tmp = col;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1796,6 +1735,125 @@ mod tests {
         );
         assert_eq!(out.get(2, 3), 38); // between 33 and 43
         assert_eq!(out.get(19, 3), 7); // source at 20.5: outside
+    }
+
+    fn noise_image(w: usize, h: usize, seed: u64) -> Image<u8> {
+        let mut rng = SplitMix64::new(seed);
+        Image::from_fn(w, h, |_, _| (rng.next_u64() >> 56) as u8)
+    }
+
+    #[test]
+    fn fast_warp_is_bit_exact_with_the_reference() {
+        let mut rng = SplitMix64::new(17);
+        for case in 0..300 {
+            let (sw, sh) = (
+                2 + (rng.next_u64() % 90) as usize,
+                2 + (rng.next_u64() % 70) as usize,
+            );
+            let src = noise_image(sw, sh, case);
+            let (dw, dh) = if case % 3 == 0 {
+                (
+                    1 + (rng.next_u64() % 90) as usize,
+                    1 + (rng.next_u64() % 70) as usize,
+                )
+            } else {
+                (sw, sh)
+            };
+            // Mostly stabilizer-like maps (near identity), some wild ones.
+            let (scale, angle, shift) = if case % 5 == 4 {
+                (rng.uniform(0.3, 3.0), rng.uniform(-3.2, 3.2), 40.0)
+            } else {
+                (rng.uniform(0.97, 1.03), rng.uniform(-0.05, 0.05), 12.0)
+            };
+            let m = Similarity::about(
+                scale,
+                angle,
+                rng.uniform(-shift, shift),
+                rng.uniform(-shift, shift),
+                sw as f64 / 2.0,
+                sh as f64 / 2.0,
+            );
+            let mut fast = Image::new(dw, dh);
+            let mut slow = Image::new(dw, dh);
+            warp_similarity_into(&src.view(), &m, &mut fast.view_mut(), 7);
+            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7);
+            assert_eq!(fast, slow, "case {case}: {m:?} {sw}x{sh} -> {dw}x{dh}");
+        }
+    }
+
+    #[test]
+    fn binomial_and_box_match_their_definitions() {
+        for (w, h) in [(1, 1), (1, 5), (5, 1), (2, 3), (37, 23), (64, 9)] {
+            let src = noise_image(w, h, (w * 100 + h) as u64);
+            let mut out = Image::new(0, 0);
+            let mut tmp = Vec::new();
+            binomial3_into(&src.view(), &mut out, &mut tmp);
+            let k = [1u32, 2, 1];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0;
+                    for (j, kj) in k.iter().enumerate() {
+                        for (i, ki) in k.iter().enumerate() {
+                            let sy = (y + j).saturating_sub(1).min(h - 1);
+                            let sx = (x + i).saturating_sub(1).min(w - 1);
+                            s += kj * ki * src.get(sx, sy) as u32;
+                        }
+                    }
+                    assert_eq!(out.get(x, y) as u32, (s + 8) >> 4, "{w}x{h} at {x},{y}");
+                }
+            }
+            let mut boxed = Image::from_fn(w, h, |x, y| src.get(x, y) as i32 - 100);
+            let orig = boxed.clone();
+            let mut tmp = Image::new(0, 0);
+            box5_in_place(&mut boxed, &mut tmp);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0;
+                    for yy in y.saturating_sub(2)..=(y + 2).min(h - 1) {
+                        for xx in x.saturating_sub(2)..=(x + 2).min(w - 1) {
+                            s += orig.get(xx, yy);
+                        }
+                    }
+                    assert_eq!(boxed.get(x, y), s, "box5 {w}x{h} at {x},{y}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn ssd_search_matches_its_definition() {
+        let cur = noise_image(60, 50, 1);
+        let prev = noise_image(60, 50, 2);
+        let mut scratch = MatchScratch::default();
+        for (side, nx, ny, px, py, wx, wy) in [
+            (11, 5, 5, 20, 20, 18, 17),
+            (11, 15, 15, 10, 12, 3, 5),
+            (3, 9, 4, 0, 0, 49, 44),
+            (7, 17, 3, 53, 43, 0, 0),
+        ] {
+            ssd_search(
+                &cur,
+                &prev,
+                (px, py),
+                side,
+                (wx, wy),
+                (nx, ny),
+                &mut scratch,
+            );
+            for k in 0..ny {
+                for i in 0..nx {
+                    let mut s = 0i32;
+                    for j in 0..side {
+                        for t in 0..side {
+                            let d = cur.get(px + t, py + j) as i32
+                                - prev.get(wx as usize + i + t, wy as usize + k + j) as i32;
+                            s += d * d;
+                        }
+                    }
+                    assert_eq!(scratch.ssd[k * nx + i], s, "side {side} shift {i},{k}");
+                }
+            }
+        }
     }
 
     #[test]

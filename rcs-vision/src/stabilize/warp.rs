@@ -1,0 +1,331 @@
+//! The bilinear similarity warp: per row, the source coordinates are linear in x, so
+//! a row splits into a fill part, a thin clamped border, and runs over which the
+//! integer source position advances by exactly one column and stays on one pair of
+//! rows. Each run is a contiguous, branch-free loop (blocks of [`LANES`] pixels that
+//! the compiler vectorizes). Bit-exact with the per-pixel fixed-point reference
+//! (`warp_reference`, kept for the tests).
+
+use super::{Similarity, sample_u8_clamped};
+use crate::image::{ImageView, ImageViewMut};
+
+/// Pixels per vector block.
+const LANES: usize = 16;
+/// 16.16 fixed point.
+const ONE: f64 = 65536.0;
+
+/// Per-image constants of a warp in fixed point.
+struct Setup {
+    m: Similarity,
+    ax: i64,
+    ay: i64,
+    sw: usize,
+    sh: usize,
+}
+
+impl Setup {
+    /// The row's fixed-point source position at x = 0.
+    fn row_start(&self, y: usize) -> (i64, i64) {
+        let (x0, y0) = self.m.apply(0.0, y as f64);
+        ((x0 * ONE).round() as i64, (y0 * ONE).round() as i64)
+    }
+}
+
+/// The x range `[xa, xb]` of a row over which `lo <= start + step * x < hi` for both
+/// coordinates, from the reals (clipped to `0..w`); fixed up by the exact test
+/// afterwards.
+fn clip_range(
+    (fx0, ax): (i64, i64),
+    (fy0, ay): (i64, i64),
+    (lo_x, hi_x): (i64, i64),
+    (lo_y, hi_y): (i64, i64),
+    w: usize,
+) -> (i64, i64) {
+    let (mut xa, mut xb) = (0i64, w as i64 - 1);
+    let mut clip = |start: i64, step: i64, lo: i64, hi: i64| {
+        if step == 0 {
+            if !(lo..hi).contains(&start) {
+                xa = 1;
+                xb = 0;
+            }
+        } else {
+            let t0 = (lo - start) as f64 / step as f64;
+            let t1 = (hi - 1 - start) as f64 / step as f64;
+            let (a, b) = if t0 < t1 { (t0, t1) } else { (t1, t0) };
+            xa = xa.max(a.ceil() as i64);
+            xb = xb.min(b.floor() as i64);
+        }
+    };
+    clip(fx0, ax, lo_x, hi_x);
+    clip(fy0, ay, lo_y, hi_y);
+    (xa, xb)
+}
+
+/// Bilinear warp (see [`super::warp_similarity_into`]).
+pub(super) fn warp_fast(
+    src: &ImageView<'_, u8>,
+    m: &Similarity,
+    dst: &mut ImageViewMut<'_, u8>,
+    fill: u8,
+) {
+    let (sw, sh) = src.size();
+    let (dw, dh) = dst.size();
+    if dw == 0 || dh == 0 {
+        return;
+    }
+    if sw < 2 || sh < 2 || !m.is_finite() {
+        dst.fill(fill);
+        return;
+    }
+    let s = Setup {
+        m: *m,
+        ax: (m.a * ONE).round() as i64,
+        ay: (m.b * ONE).round() as i64,
+        sw,
+        sh,
+    };
+    // The fast path needs all four neighbours inside; a sample is taken at all when
+    // the position is within half a pixel of the image.
+    let fast_x = (0, ((sw - 1) as i64) << 16);
+    let fast_y = (0, ((sh - 1) as i64) << 16);
+    let valid_x = (-(1i64 << 15), ((sw as i64) << 16) - (1 << 15));
+    let valid_y = (-(1i64 << 15), ((sh as i64) << 16) - (1 << 15));
+    for y in 0..dh {
+        let (fx0, fy0) = s.row_start(y);
+        let at = |x: i64| (fx0 + s.ax * x, fy0 + s.ay * x);
+        let within = |x: i64, bx: (i64, i64), by: (i64, i64)| {
+            let (fx, fy) = at(x);
+            (bx.0..bx.1).contains(&fx) && (by.0..by.1).contains(&fy)
+        };
+        let out = dst.row_mut(y);
+        // Valid range: exact (the set is an interval, so grow and shrink to it).
+        let (mut va, mut vb) = clip_range((fx0, s.ax), (fy0, s.ay), valid_x, valid_y, dw);
+        let last = dw as i64 - 1;
+        va = va.clamp(0, last + 1);
+        vb = vb.clamp(-1, last);
+        if va <= vb {
+            while va > 0 && within(va - 1, valid_x, valid_y) {
+                va -= 1;
+            }
+            while va <= vb && !within(va, valid_x, valid_y) {
+                va += 1;
+            }
+            while vb < last && within(vb + 1, valid_x, valid_y) {
+                vb += 1;
+            }
+            while vb >= va && !within(vb, valid_x, valid_y) {
+                vb -= 1;
+            }
+        }
+        if va > vb {
+            out.fill(fill);
+            continue;
+        }
+        // Fast range: as the reference computes it (shrunk only).
+        let (mut xa, mut xb) = clip_range((fx0, s.ax), (fy0, s.ay), fast_x, fast_y, dw);
+        while xa <= xb && !within(xa, fast_x, fast_y) {
+            xa += 1;
+        }
+        while xb >= xa && !within(xb, fast_x, fast_y) {
+            xb -= 1;
+        }
+        let (va, vb) = (va as usize, vb as usize);
+        out[..va].fill(fill);
+        out[vb + 1..].fill(fill);
+        let clamped = |x: usize| -> u8 {
+            let (fx, fy) = at(x as i64);
+            let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
+            v.round().clamp(0.0, 255.0) as u8
+        };
+        if xa > xb {
+            for (x, o) in out.iter_mut().enumerate().take(vb + 1).skip(va) {
+                *o = clamped(x);
+            }
+            continue;
+        }
+        let (xa, xb) = (xa as usize, xb as usize);
+        for (x, o) in out.iter_mut().enumerate().take(xa).skip(va) {
+            *o = clamped(x);
+        }
+        for (x, o) in out.iter_mut().enumerate().take(vb + 1).skip(xb + 1) {
+            *o = clamped(x);
+        }
+        fast_row(src, &s, (fx0, fy0), &mut out[xa..=xb], xa);
+    }
+}
+
+/// The fast part of a row: `out[k]` is output pixel `x0 + k`, every source position
+/// has its four neighbours inside the image.
+fn fast_row(src: &ImageView<'_, u8>, s: &Setup, (fx0, fy0): (i64, i64), out: &mut [u8], x0: usize) {
+    let n = out.len();
+    let dgx = s.ax - 65536; // change of the x fraction per pixel within a run
+    let dgy = s.ay;
+    let mut k = 0usize;
+    while k < n {
+        let x = (x0 + k) as i64;
+        let fx = fx0 + s.ax * x;
+        let fy = fy0 + s.ay * x;
+        let (xi, yi) = ((fx >> 16) as usize, (fy >> 16) as usize);
+        let gx = fx & 0xffff;
+        let gy = fy & 0xffff;
+        // Pixels while the fractions stay in [0, 1): the run's length.
+        let steps = |g: i64, d: i64| -> usize {
+            match d {
+                0 => usize::MAX,
+                d if d > 0 => ((65535 - g) / d) as usize + 1,
+                d => (g / -d) as usize + 1,
+            }
+        };
+        let len = steps(gx, dgx).min(steps(gy, dgy)).min(n - k);
+        let (r0, r1) = (src.row(yi), src.row(yi + 1));
+        let run = &mut out[k..k + len];
+        let top = &r0[xi..xi + len + 1];
+        let bot = &r1[xi..xi + len + 1];
+        // |dgx|, |dgy| < 65536 whenever len > 1, and the fractions stay in [0, 65536).
+        if len >= LANES {
+            run_blocks(
+                top,
+                bot,
+                run,
+                (gx as i32, dgx as i32),
+                (gy as i32, dgy as i32),
+            );
+        } else {
+            for (i, o) in run.iter_mut().enumerate() {
+                let gx = (gx + dgx * i as i64) as u32;
+                let gy = (gy + dgy * i as i64) as u32;
+                *o = bilinear(top[i], top[i + 1], bot[i], bot[i + 1], gx >> 8, gy >> 8);
+            }
+        }
+        k += len;
+    }
+}
+
+/// The reference's 8-bit-weight bilinear interpolation (weights 0..=255 of 256).
+#[inline(always)]
+fn bilinear(a: u8, b: u8, c: u8, d: u8, wx: u32, wy: u32) -> u8 {
+    let top = a as u32 * (256 - wx) + b as u32 * wx;
+    let bot = c as u32 * (256 - wx) + d as u32 * wx;
+    ((top * (256 - wy) + bot * wy + 32768) >> 16) as u8
+}
+
+/// A run of at least [`LANES`] pixels in blocks; the last block overlaps the one
+/// before it (recomputing a few pixels identically).
+fn run_blocks(
+    top: &[u8],
+    bot: &[u8],
+    out: &mut [u8],
+    (gx, dgx): (i32, i32),
+    (gy, dgy): (i32, i32),
+) {
+    let n = out.len();
+    let mut ox = [0i32; LANES];
+    let mut oy = [0i32; LANES];
+    for i in 0..LANES {
+        ox[i] = dgx * i as i32;
+        oy[i] = dgy * i as i32;
+    }
+    let mut k = 0;
+    loop {
+        let start = k.min(n - LANES);
+        let bx = gx + dgx * start as i32;
+        let by = gy + dgy * start as i32;
+        let (Ok(t0), Ok(t1), Ok(b0), Ok(b1), Ok(o)) = (
+            <&[u8; LANES]>::try_from(&top[start..start + LANES]),
+            <&[u8; LANES]>::try_from(&top[start + 1..start + 1 + LANES]),
+            <&[u8; LANES]>::try_from(&bot[start..start + LANES]),
+            <&[u8; LANES]>::try_from(&bot[start + 1..start + 1 + LANES]),
+            <&mut [u8; LANES]>::try_from(&mut out[start..start + LANES]),
+        ) else {
+            return;
+        };
+        block(t0, t1, b0, b1, o, bx, &ox, by, &oy);
+        if start + LANES >= n {
+            return;
+        }
+        k = start + LANES;
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block(
+    t0: &[u8; LANES],
+    t1: &[u8; LANES],
+    b0: &[u8; LANES],
+    b1: &[u8; LANES],
+    out: &mut [u8; LANES],
+    bx: i32,
+    ox: &[i32; LANES],
+    by: i32,
+    oy: &[i32; LANES],
+) {
+    for i in 0..LANES {
+        let wx = ((bx + ox[i]) >> 8) as u32 & 0xff;
+        let wy = ((by + oy[i]) >> 8) as u32 & 0xff;
+        let top = (t0[i] as u32 * (256 - wx) + t1[i] as u32 * wx) as u16;
+        let bot = (b0[i] as u32 * (256 - wx) + b1[i] as u32 * wx) as u16;
+        out[i] = ((top as u32 * (256 - wy) + bot as u32 * wy + 32768) >> 16) as u8;
+    }
+}
+
+/// The per-pixel reference the fast warp is tested against (the previous
+/// implementation, unchanged).
+#[cfg(test)]
+pub(super) fn warp_reference(
+    src: &ImageView<'_, u8>,
+    src_from_dst: &Similarity,
+    dst: &mut ImageViewMut<'_, u8>,
+    fill: u8,
+) {
+    let (sw, sh) = src.size();
+    let (dw, dh) = dst.size();
+    if dw == 0 || dh == 0 {
+        return;
+    }
+    if sw < 2 || sh < 2 || !src_from_dst.is_finite() {
+        dst.fill(fill);
+        return;
+    }
+    let m = src_from_dst;
+    let ax = (m.a * ONE).round() as i64;
+    let ay = (m.b * ONE).round() as i64;
+    let (lo_x, lo_y) = (-(1i64 << 15), -(1i64 << 15));
+    let hi_x = ((sw as i64) << 16) - (1 << 15);
+    let hi_y = ((sh as i64) << 16) - (1 << 15);
+    let fast_x = (0, ((sw - 1) as i64) << 16);
+    let fast_y = (0, ((sh - 1) as i64) << 16);
+    for y in 0..dh {
+        let (x0, y0) = m.apply(0.0, y as f64);
+        let fx0 = (x0 * ONE).round() as i64;
+        let fy0 = (y0 * ONE).round() as i64;
+        let inside = |x: i64| {
+            let (fx, fy) = (fx0 + ax * x, fy0 + ay * x);
+            (fast_x.0..fast_x.1).contains(&fx) && (fast_y.0..fast_y.1).contains(&fy)
+        };
+        let (mut xa, mut xb) = clip_range((fx0, ax), (fy0, ay), fast_x, fast_y, dw);
+        while xa <= xb && !inside(xa) {
+            xa += 1;
+        }
+        while xb >= xa && !inside(xb) {
+            xb -= 1;
+        }
+        let out = dst.row_mut(y);
+        for (x, o) in out.iter_mut().enumerate() {
+            let fx = fx0 + ax * x as i64;
+            let fy = fy0 + ay * x as i64;
+            let xs = x as i64;
+            *o = if xa <= xs && xs <= xb {
+                let (xi, yi) = ((fx >> 16) as usize, (fy >> 16) as usize);
+                let (r0, r1) = (src.row(yi), src.row(yi + 1));
+                let wx = ((fx >> 8) & 0xff) as u32;
+                let wy = ((fy >> 8) & 0xff) as u32;
+                bilinear(r0[xi], r0[xi + 1], r1[xi], r1[xi + 1], wx, wy)
+            } else if fx < lo_x || fx >= hi_x || fy < lo_y || fy >= hi_y {
+                fill
+            } else {
+                let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
+                v.round().clamp(0.0, 255.0) as u8
+            };
+        }
+    }
+}
