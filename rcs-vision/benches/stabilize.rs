@@ -41,16 +41,22 @@ fn thread_cpu_ns() -> Option<u64> {
     s.split_whitespace().next()?.parse().ok()
 }
 
-/// Median over 15 rounds of the thread CPU time per frame of `f` over `frames` (after
-/// one warm-up round), milliseconds; `None` without a thread clock.
+/// Median over 15 rounds of the thread CPU time per frame of `f` over `frames`,
+/// milliseconds; `None` without a thread clock. The clock advances in scheduler ticks
+/// (4 ms here), so a round repeats the sequence for at least 80 ms of wall time.
 fn cpu_ms_per_frame(frames: &[Image<u8>], mut f: impl FnMut(&Image<u8>)) -> Option<f64> {
     thread_cpu_ns()?;
+    let t = std::time::Instant::now();
     frames.iter().for_each(&mut f);
+    let once = t.elapsed().as_secs_f64().max(1e-6);
+    let repeats = (0.08 / once).ceil().max(1.0) as usize;
     let mut per_frame: Vec<f64> = (0..15)
         .map(|_| {
             let t0 = thread_cpu_ns().unwrap_or(0);
-            frames.iter().for_each(&mut f);
-            (thread_cpu_ns().unwrap_or(0) - t0) as f64 / frames.len() as f64
+            for _ in 0..repeats {
+                frames.iter().for_each(&mut f);
+            }
+            (thread_cpu_ns().unwrap_or(0) - t0) as f64 / (repeats * frames.len()) as f64
         })
         .collect();
     per_frame.sort_by(|a, b| a.partial_cmp(b).unwrap());

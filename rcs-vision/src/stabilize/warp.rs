@@ -208,8 +208,23 @@ fn bilinear(a: u8, b: u8, c: u8, d: u8, wx: u32, wy: u32) -> u8 {
     ((top * (256 - wy) + bot * wy + 32768) >> 16) as u8
 }
 
+/// [`bilinear`] in 16-bit arithmetic (for 16-bit vector lanes): the vertical step is
+/// split into the high and low bytes of the horizontal results, `v = 256 h + l`, so
+/// that no intermediate exceeds 16 bits; the result is exactly [`bilinear`]'s.
+#[inline(always)]
+fn bilinear16(a: u8, b: u8, c: u8, d: u8, wx: u16, wy: u16) -> u8 {
+    let top = a as u16 * (256 - wx) + b as u16 * wx;
+    let bot = c as u16 * (256 - wx) + d as u16 * wx;
+    let hi = (top >> 8) * (256 - wy) + (bot >> 8) * wy;
+    let lo = (top & 255) * (256 - wy) + (bot & 255) * wy;
+    // (256 hi + lo + 32768) >> 16, and the sum below stays under 65536 because the
+    // result is at most 255.
+    ((hi + (lo >> 8) + 128) >> 8) as u8
+}
+
 /// A run of at least [`LANES`] pixels in blocks; the last block overlaps the one
-/// before it (recomputing a few pixels identically).
+/// before it (recomputing a few pixels identically). The fractions stay in
+/// `[0, 65536)` over the run, so they are exact in wrapping 16-bit arithmetic.
 fn run_blocks(
     top: &[u8],
     bot: &[u8],
@@ -218,17 +233,17 @@ fn run_blocks(
     (gy, dgy): (i32, i32),
 ) {
     let n = out.len();
-    let mut ox = [0i32; LANES];
-    let mut oy = [0i32; LANES];
+    let mut ox = [0u16; LANES];
+    let mut oy = [0u16; LANES];
     for i in 0..LANES {
-        ox[i] = dgx * i as i32;
-        oy[i] = dgy * i as i32;
+        ox[i] = (dgx * i as i32) as u16;
+        oy[i] = (dgy * i as i32) as u16;
     }
     let mut k = 0;
     loop {
         let start = k.min(n - LANES);
-        let bx = gx + dgx * start as i32;
-        let by = gy + dgy * start as i32;
+        let bx = (gx + dgx * start as i32) as u16;
+        let by = (gy + dgy * start as i32) as u16;
         let (Ok(t0), Ok(t1), Ok(b0), Ok(b1), Ok(o)) = (
             <&[u8; LANES]>::try_from(&top[start..start + LANES]),
             <&[u8; LANES]>::try_from(&top[start + 1..start + 1 + LANES]),
@@ -238,33 +253,15 @@ fn run_blocks(
         ) else {
             return;
         };
-        block(t0, t1, b0, b1, o, bx, &ox, by, &oy);
+        for i in 0..LANES {
+            let wx = bx.wrapping_add(ox[i]) >> 8;
+            let wy = by.wrapping_add(oy[i]) >> 8;
+            o[i] = bilinear16(t0[i], t1[i], b0[i], b1[i], wx, wy);
+        }
         if start + LANES >= n {
             return;
         }
         k = start + LANES;
-    }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn block(
-    t0: &[u8; LANES],
-    t1: &[u8; LANES],
-    b0: &[u8; LANES],
-    b1: &[u8; LANES],
-    out: &mut [u8; LANES],
-    bx: i32,
-    ox: &[i32; LANES],
-    by: i32,
-    oy: &[i32; LANES],
-) {
-    for i in 0..LANES {
-        let wx = ((bx + ox[i]) >> 8) as u32 & 0xff;
-        let wy = ((by + oy[i]) >> 8) as u32 & 0xff;
-        let top = (t0[i] as u32 * (256 - wx) + t1[i] as u32 * wx) as u16;
-        let bot = (b0[i] as u32 * (256 - wx) + b1[i] as u32 * wx) as u16;
-        out[i] = ((top as u32 * (256 - wy) + bot as u32 * wy + 32768) >> 16) as u8;
     }
 }
 
@@ -326,6 +323,35 @@ pub(super) fn warp_reference(
                 let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
                 v.round().clamp(0.0, 255.0) as u8
             };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::SplitMix64;
+
+    #[test]
+    fn sixteen_bit_bilinear_is_exact() {
+        let mut rng = SplitMix64::new(5);
+        for wx in 0..256u16 {
+            for wy in 0..256u16 {
+                for k in 0..8 {
+                    let v = rng.next_u64();
+                    let [a, b, c, d] = if k == 0 {
+                        [255; 4]
+                    } else {
+                        [v as u8, (v >> 8) as u8, (v >> 16) as u8, (v >> 24) as u8]
+                    };
+                    let want = bilinear(a, b, c, d, wx as u32, wy as u32);
+                    assert_eq!(
+                        bilinear16(a, b, c, d, wx, wy),
+                        want,
+                        "{a} {b} {c} {d} {wx} {wy}"
+                    );
+                }
+            }
         }
     }
 }
