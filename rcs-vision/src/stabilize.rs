@@ -245,6 +245,11 @@ pub struct StabilizeParams {
     pub min_inliers: usize,
     /// Reweighting iterations after RANSAC.
     pub irls_iterations: usize,
+    /// Gauss-Newton (inverse compositional Lucas-Kanade) steps refining each
+    /// full-resolution match after the surface fit (0: the surface fit alone, as the
+    /// paper). The surface fit of a 3x3 SSD neighbourhood is biased towards whole
+    /// pixels; the refinement removes most of that bias.
+    pub refine_iterations: usize,
     /// Fit the scale (true) or only rotation and translation (false).
     pub fit_scale: bool,
     /// Path smoothing mode.
@@ -277,6 +282,7 @@ impl Default for StabilizeParams {
             inlier_threshold_px: 1.0,
             min_inliers: 6,
             irls_iterations: 4,
+            refine_iterations: 2,
             fit_scale: true,
             smoothing: Smoothing::LowPass,
             time_constant_frames: 8.0,
@@ -371,6 +377,13 @@ impl StabilizeParams {
             usize::MAX,
             "must be at least 2",
         )?;
+        count(
+            "refine_iterations",
+            self.refine_iterations,
+            0,
+            10,
+            "must be 0..=10",
+        )?;
         let tc = self.time_constant_frames;
         real("time_constant_frames", tc, tc >= 1.0, "must be at least 1")?;
         count(
@@ -414,7 +427,7 @@ impl StabilizeParams {
             strips: n, cells_per_strip: n, features_per_strip: n, horizon_fraction: f,
             horizon_weight: f, min_response_ratio: f, patch_radius: n, max_shift_px: f,
             levels: n, fine_search_px: n, ransac_iterations: n, inlier_threshold_px: f,
-            min_inliers: n, irls_iterations: n, fit_scale: b, smoothing: sm,
+            min_inliers: n, irls_iterations: n, refine_iterations: n, fit_scale: b, smoothing: sm,
             time_constant_frames: f, window_lag_frames: n, max_correction_px: f, seed: n,
         );
         self.validate()
@@ -840,6 +853,92 @@ fn ssd_search(
     }
 }
 
+/// Refines the match of the `2r+1` patch of `cur` centred at `c` found at `p` in
+/// `prev` by inverse-compositional Lucas-Kanade steps (translation only): the
+/// template's gradients are central differences of `cur`, the previous frame is
+/// sampled bilinearly (one set of weights for the whole patch). Keeps `p` when the
+/// patch's gradients are degenerate, a window leaves its image, or the refinement
+/// moves more than a pixel.
+fn refine_match(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    (cx, cy): (usize, usize),
+    (px, py): (f64, f64),
+    r: usize,
+    iterations: usize,
+) -> (f64, f64) {
+    let (w, h) = cur.size();
+    if cx < r + 1 || cy < r + 1 || cx + r + 1 >= w || cy + r + 1 >= h {
+        return (px, py);
+    }
+    let (mut hxx, mut hxy, mut hyy) = (0.0f64, 0.0f64, 0.0f64);
+    for j in cy - r..=cy + r {
+        let (ra, rc, rb) = (cur.row(j - 1), cur.row(j), cur.row(j + 1));
+        for i in cx - r..=cx + r {
+            let gx = 0.5 * (rc[i + 1] as f64 - rc[i - 1] as f64);
+            let gy = 0.5 * (rb[i] as f64 - ra[i] as f64);
+            hxx += gx * gx;
+            hxy += gx * gy;
+            hyy += gy * gy;
+        }
+    }
+    let det = hxx * hyy - hxy * hxy;
+    if det <= 1e-6 * (hxx + hyy).powi(2) || det <= 0.0 {
+        return (px, py);
+    }
+    let (pw, ph) = (prev.width() as f64, prev.height() as f64);
+    let rf = r as f64;
+    let (mut x, mut y) = (px, py);
+    for _ in 0..iterations {
+        // The window's top-left sample and its (shared) bilinear weights.
+        let (x0, y0) = (x - rf, y - rf);
+        if x0 < 0.0 || y0 < 0.0 || x0 + 2.0 * rf + 1.0 >= pw || y0 + 2.0 * rf + 1.0 >= ph {
+            return (px, py);
+        }
+        let (xi, yi) = (x0.floor() as usize, y0.floor() as usize);
+        let (fx, fy) = (x0 - xi as f64, y0 - yi as f64);
+        let (w00, w01, w10, w11) = (
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        );
+        let (mut bx, mut by) = (0.0f64, 0.0f64);
+        for j in 0..=2 * r {
+            let (ra, rc, rb) = (
+                cur.row(cy - r + j - 1),
+                cur.row(cy - r + j),
+                cur.row(cy - r + j + 1),
+            );
+            let (s0, s1) = (prev.row(yi + j), prev.row(yi + j + 1));
+            for i in 0..=2 * r {
+                let t = cx - r + i;
+                let gx = 0.5 * (rc[t + 1] as f64 - rc[t - 1] as f64);
+                let gy = 0.5 * (rb[t] as f64 - ra[t] as f64);
+                let q = xi + i;
+                let v = w00 * s0[q] as f64
+                    + w01 * s0[q + 1] as f64
+                    + w10 * s1[q] as f64
+                    + w11 * s1[q + 1] as f64;
+                let e = v - rc[t] as f64;
+                bx += gx * e;
+                by += gy * e;
+            }
+        }
+        let dx = (hyy * bx - hxy * by) / det;
+        let dy = (hxx * by - hxy * bx) / det;
+        x -= dx;
+        y -= dy;
+        if (x - px).abs() > 1.0 || (y - py).abs() > 1.0 || !x.is_finite() || !y.is_finite() {
+            return (px, py);
+        }
+        if dx * dx + dy * dy < 1e-6 {
+            break;
+        }
+    }
+    (x, y)
+}
+
 /// The stationary point of the second-order surface least-squares fitted to the 3x3
 /// neighbourhood `f(-1..=1, -1..=1)`, clamped to half a pixel. Falls back to separate
 /// parabolas when the surface is not a bowl.
@@ -1156,6 +1255,7 @@ impl MotionEstimator {
     /// `lead_only`.
     fn match_level(&mut self, level: usize, search: usize, model: &Similarity, lead_only: bool) {
         let r = self.params.patch_radius;
+        let refine = self.params.refine_iterations;
         let (cur, prev) = (&self.cur[level], &self.prev[level]);
         let (w, h) = cur.size();
         let up = self.top - level;
@@ -1174,6 +1274,11 @@ impl MotionEstimator {
             if let Some((mx, my)) =
                 match_patch(cur, prev, cx, cy, qx, qy, r, search, &mut self.scratch)
             {
+                let (mx, my) = if level == 0 && refine > 0 {
+                    refine_match(cur, prev, (cx, cy), (mx, my), r, refine)
+                } else {
+                    (mx, my)
+                };
                 self.matches.push(Match {
                     x: cx as f64,
                     y: cy as f64,

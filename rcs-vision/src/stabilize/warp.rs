@@ -18,8 +18,6 @@ struct Setup {
     m: Similarity,
     ax: i64,
     ay: i64,
-    sw: usize,
-    sh: usize,
 }
 
 impl Setup {
@@ -80,8 +78,6 @@ pub(super) fn warp_fast(
         m: *m,
         ax: (m.a * ONE).round() as i64,
         ay: (m.b * ONE).round() as i64,
-        sw,
-        sh,
     };
     // The fast path needs all four neighbours inside; a sample is taken at all when
     // the position is within half a pixel of the image.
