@@ -1,5 +1,6 @@
 //! Camus flow speed at the sizes of the issue: 64x64 (the paper's), 316x252 (Yosemite),
-//! 640x480. Single thread. Run with `cargo bench -p rcs-vision --bench camus`.
+//! 640x480. Single thread. `..._push` cases feed one new frame per field through
+//! `Camus::push` (as the SP node does); the others hand all frames to `Camus::compute`. Run with `cargo bench -p rcs-vision --bench camus`.
 //!
 //! On a loaded machine set `RCS_BENCH_CPU=1` to time this thread's CPU time (Linux
 //! `/proc/thread-self/schedstat`, scheduler-tick resolution: use long samples, e.g.
@@ -60,6 +61,24 @@ fn bench(c: &mut Criterion) {
                 })
             })
         });
+        if depth > 1 {
+            // Streaming, as the SP node and `rcs flow` run it: one new frame per field.
+            let stream = frames(w, h, 2 * (depth + 1));
+            let mut camus = Camus::new(camus.params().clone()).expect("valid parameters");
+            let mut next = 0;
+            group.bench_function(format!("{w}x{h}_S{depth}_7x7_3x3_push"), |b| {
+                b.iter_custom(|iters| {
+                    timed(iters, || {
+                        let f = &stream[next % stream.len()];
+                        next += 1;
+                        camus
+                            .push(black_box(&f.view()), &mut out)
+                            .expect("same-size frames");
+                        black_box(&out);
+                    })
+                })
+            });
+        }
     }
     group.finish();
 }

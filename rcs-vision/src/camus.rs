@@ -69,6 +69,8 @@ use crate::error::{Result, VisionError};
 use crate::flow::Flow;
 use crate::image::{Image, ImageView};
 
+#[cfg(target_arch = "x86_64")]
+mod band;
 mod estimate;
 mod sad;
 
@@ -237,6 +239,9 @@ pub struct Camus {
     delay: Vec<u16>,
     grid: Vec<u16>,
     confidence: Image<f32>,
+    /// The interleaved frames and buffers of the band kernel.
+    #[cfg(target_arch = "x86_64")]
+    bands: band::Bands,
 }
 
 impl Camus {
@@ -261,6 +266,8 @@ impl Camus {
             delay: Vec::new(),
             grid: Vec::new(),
             confidence: Image::new(0, 0),
+            #[cfg(target_arch = "x86_64")]
+            bands: band::Bands::default(),
         })
     }
 
@@ -310,6 +317,17 @@ impl Camus {
         self.delay = vec![0; STRIP_WIDTH];
         self.grid = vec![0; geo.offsets * STRIP_WIDTH];
         self.confidence.resize(width, height);
+        #[cfg(target_arch = "x86_64")]
+        {
+            self.bands = band::Bands::new(
+                self.ring.len(),
+                height,
+                self.padded_width,
+                self.padded_height,
+                &geo,
+                STRIP_WIDTH,
+            );
+        }
     }
 
     fn check_frame(&self, what: &str, frame: &ImageView<'_, u8>) -> Result<()> {
@@ -327,6 +345,8 @@ impl Camus {
 
     fn store(&mut self, slot: usize, frame: &ImageView<'_, u8>) {
         pad_into(frame, &mut self.ring[slot], self.padded_width, self.pad);
+        #[cfg(target_arch = "x86_64")]
+        self.bands.store(slot, &self.ring[slot]);
     }
 
     /// Feeds the next frame. Once `temporal_depth + 1` frames have been seen, writes the
@@ -446,6 +466,13 @@ impl Camus {
             ring: &self.ring,
             ages: &ages,
         };
+        #[cfg(target_arch = "x86_64")]
+        if kernel == Kernel::Fast && band::usable() {
+            let conf = &mut self.confidence;
+            self.bands
+                .run(&geo, &ages, (w, h), STRIP_WIDTH, limits, out, conf);
+            return;
+        }
         let colsum = &mut self.colsum[..];
         let mut x0 = 0;
         while x0 < w {
@@ -458,6 +485,8 @@ impl Camus {
                 };
                 match kernel {
                     Kernel::Fast => sad::row_fast(&geo, &frames, x0, sw, y, colsum, &mut win),
+                    #[cfg(test)]
+                    Kernel::Rows => sad::row_fast(&geo, &frames, x0, sw, y, colsum, &mut win),
                     #[cfg(test)]
                     Kernel::Generic => sad::row_generic(&geo, &frames, x0, sw, y, colsum, &mut win),
                     #[cfg(test)]
@@ -487,8 +516,11 @@ impl Camus {
 /// Which SAD implementation [`Camus::run_with`] uses (the others only in tests).
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Kernel {
-    /// [`sad::row_fast`], with run-time CPU dispatch.
+    /// The band kernel where the CPU has it, else [`sad::row_fast`].
     Fast,
+    /// [`sad::row_fast`], with run-time CPU dispatch (the row-chunk kernels).
+    #[cfg(test)]
+    Rows,
     /// [`sad::row_generic`] (baseline instruction set).
     #[cfg(test)]
     Generic,
@@ -755,7 +787,7 @@ mod tests {
         let mut fast = Flow::new(0, 0);
         c.compute(&frames[depth].view(), &past, &mut fast).unwrap();
         let fast_conf = c.confidence().clone();
-        for kernel in [Kernel::Generic, Kernel::Reference] {
+        for kernel in [Kernel::Rows, Kernel::Generic, Kernel::Reference] {
             let mut other = Flow::new(0, 0);
             c.run_with(&mut other, 1.0, kernel);
             assert_eq!(fast, other, "{w}x{h} {kernel:?} {:?}", c.params());
