@@ -21,9 +21,9 @@
 
 use std::arch::x86_64::{
     __m128i, _mm_add_epi16, _mm_blendv_epi8, _mm_cmpeq_epi16, _mm_cvtepu8_epi16, _mm_loadl_epi64,
-    _mm_loadu_si128, _mm_max_epu16, _mm_min_epu16, _mm_set1_epi16, _mm_setzero_si128,
-    _mm_storeu_si128, _mm_sub_epi16, _mm_unpackhi_epi8, _mm_unpackhi_epi16, _mm_unpackhi_epi32,
-    _mm_unpacklo_epi8, _mm_unpacklo_epi16, _mm_unpacklo_epi32, _mm_xor_si128,
+    _mm_loadu_si128, _mm_max_epu16, _mm_min_epu16, _mm_movemask_epi8, _mm_set1_epi16,
+    _mm_setzero_si128, _mm_storeu_si128, _mm_sub_epi16, _mm_unpackhi_epi8, _mm_unpackhi_epi16,
+    _mm_unpackhi_epi32, _mm_unpacklo_epi8, _mm_unpacklo_epi16, _mm_unpacklo_epi32, _mm_xor_si128,
 };
 
 use super::MAX_TEMPORAL_DEPTH;
@@ -388,13 +388,24 @@ impl Bands {
                 }
                 let o = x * L;
                 st(delay_out.add(o), delay);
-                // The grid of each lane's winning delay (lanes are far-apart rows, so
-                // their delays differ: a scalar copy beats a blend per delay).
-                for l in 0..L {
-                    let k = usize::from(*delay_out.add(o + l)).max(1);
-                    let hk = hb.add((k - 1) * n * L + l);
+                // The grid of each lane's winning delay: a blend per delay that won in
+                // some lane (a plain copy where it won in all).
+                for k in 1..=depth {
+                    let mask = _mm_cmpeq_epi16(delay, _mm_set1_epi16(k as i16));
+                    let bits = _mm_movemask_epi8(mask);
+                    if bits == 0 {
+                        continue;
+                    }
+                    let hk = hb.add((k - 1) * n * L);
                     for oi in 0..n {
-                        *grid_out.add(oi * gstride + o + l) = *hk.add(oi * L);
+                        let s = ld(hk.add(oi * L));
+                        let at = grid_out.add(oi * gstride + o);
+                        let v = if bits == 0xffff {
+                            s
+                        } else {
+                            _mm_blendv_epi8(ld(at), s, mask)
+                        };
+                        st(at, v);
                     }
                 }
             }
