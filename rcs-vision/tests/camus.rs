@@ -75,3 +75,40 @@ fn oblique_translations_stay_within_the_quantization_bound() {
     let worst = worst_aae(&[30.0, 45.0, 60.0, 135.0, 210.0]);
     assert!(worst < 10.0, "worst AAE {worst} deg");
 }
+
+/// Middlebury RubberWhale as `rcs flow --method camus frame07..11 --reference 3 --set
+/// temporal_depth=4 --gt flow10.flo` runs it (frames 07-11 grey, the flow of frame 10
+/// with frame 11 the newest). Needs the public data: `RCS_DATA=/path/to/data cargo test
+/// -p rcs-vision --test camus -- --ignored --nocapture`; skips with a message without it.
+#[test]
+#[ignore = "needs RCS_DATA (Middlebury RubberWhale)"]
+fn rubberwhale_accuracy() {
+    let base = std::path::PathBuf::from(
+        std::env::var("RCS_DATA").unwrap_or_else(|_| "../../shared/data".into()),
+    );
+    let dir = base.join("middlebury/RubberWhale");
+    if !dir.join("flow10.flo").exists() {
+        eprintln!("skipping: RubberWhale not found under {}", base.display());
+        return;
+    }
+    let gt = rcs_vision::flo::read_flo(dir.join("flow10.flo")).unwrap();
+    let mut camus = Camus::new(CamusParams {
+        temporal_depth: 4,
+        ..CamusParams::default()
+    })
+    .unwrap();
+    let mut out = Flow::new(0, 0);
+    let mut ready = false;
+    for k in 7..=11 {
+        let frame = rcs_vision::io::load_gray(dir.join(format!("frame{k:02}.png"))).unwrap();
+        ready = camus.push(&frame.view(), &mut out).unwrap();
+    }
+    assert!(ready);
+    let e = evaluate(&out, &gt).unwrap();
+    eprintln!(
+        "RubberWhale: AAE {:.2} deg, EPE {:.3}, density {:.4}",
+        e.aae_deg, e.epe, e.density
+    );
+    // Session 2's figures (13.30 deg, 0.469): the search is exact, so they must not move.
+    assert!(e.aae_deg < 13.31 && e.epe < 0.4695, "{e:?}");
+}
