@@ -17,8 +17,11 @@
 //! delay and the SADs of its search grid are kept, never the SADs of all maps. Everything
 //! is integer (u8 differences, u16 sums) in fixed-width lane arrays the compiler turns
 //! into vector code (AVX2 when the CPU has it, chosen at run time), in strips of
-//! [`STRIP_WIDTH`] columns so the column sums stay in L1 cache. A direct-summation
-//! reference checks the fast path in the tests.
+//! [`STRIP_WIDTH`] columns so the column sums stay in L1 cache. On x86_64 with SSE4.1
+//! a faster kernel (`camus/band.rs`) takes eight bands of rows as the vector lanes, over
+//! a second, interleaved copy of each frame made once when it arrives, so the horizontal
+//! sums become running sums too. A direct-summation reference checks every fast path in
+//! the tests (bit-identical winners).
 //!
 //! # Sub-pixel refinement, confidence, validity
 //! The integer winner is refined per axis from the search grid at the winning delay. The
