@@ -5,6 +5,7 @@
 //! The pure logic, usable and testable without a hierarchy:
 //! - [`world`]: the seeded outdoor scenario (terrain, vehicles, the base's path, the
 //!   camera on the head) and its per-frame ground truth;
+//! - [`patch`]: image-patch (template) tracking of the engaged target;
 //! - [`track`]: detections in head and world angles, tracks (association, filtering,
 //!   confirmation) — the world model of the targets;
 //! - [`gaze`]: prim-level gaze control (stabilized fixation, predictive pursuit);
@@ -21,5 +22,6 @@ pub mod gaze;
 pub mod mission;
 pub mod nodes;
 pub mod output;
+pub mod patch;
 pub mod track;
 pub mod world;

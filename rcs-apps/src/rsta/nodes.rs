@@ -3,7 +3,7 @@
 //! | kind | role, level | does |
 //! |---|---|---|
 //! | `rsta_camera` | SP, servo (every k) | the simulated world ([`Scenario`]): renders an [`RstaFrame`] from the head's and the base's state; writes the frame's ground truth ([`RstaTruth`], read only by the evaluator) |
-//! | `rsta_imo` | SP, prim | every new frame into rcs-vision's [`ImoDetector`] (frames taken during a saccade are skipped and the detector restarted); writes a [`DetectionSet`] |
+//! | `rsta_imo` | SP, prim | every new frame into rcs-vision's [`ImoDetector`] (frames taken during a saccade are skipped and the detector restarted), and the engaged target's template ([`PatchTracker`]) searched around its predicted position; writes a [`DetectionSet`] |
 //! | `rsta_tracks` | WM, prim | the [`Tracker`] on every new detection set; writes the [`TrackSet`] |
 //! | `rsta_gaze` | BG, prim | [`GazeControl`]: accepts [`GazeGoal`]s, sends [`HeadMove`]s to the head servo every cycle (stabilized against the base's yaw, predicted over the latency) |
 //! | `rsta_engage` | BG, e-move | the [`Engager`]: accepts [`EngageCommand`]s, sends [`GazeGoal`]s; writes the [`Engagement`] |
@@ -11,7 +11,7 @@
 //! | `rsta_evaluator` | SP, prim | not part of the controller: scores each frame's truth against the engagement ([`Evaluator`]); writes [`RstaFigures`] and [`EvalSample`]s (history [`SAMPLE_HISTORY`]) |
 //!
 //! Ports (wire them to entries in the file): camera `head_state`, `base_state` (read),
-//! `frame`, `truth`; imo `frame`, `detections`; tracks `detections`, `tracks`; gaze
+//! `frame`, `truth`; imo `frame`, `tracks`, `engagement`, `detections`; tracks `detections`, `tracks`; gaze
 //! `base_state`, command port `head`; engage `tracks`, `head_state`, `base_state`,
 //! `engagement`, command port `gaze`; mission `engagement`, `reports`, command ports
 //! `base` and `engage`; evaluator `truth`, `engagement`, `figures`, `eval_sample`.
@@ -26,10 +26,11 @@ use rcs_motion::nodes::{BaseCommand, BaseState, HeadMove, HeadState};
 use rcs_vision::image::Image;
 use rcs_vision::imo::{ImoDetections, ImoDetector, ImoParams};
 
-use super::engage::{EngageCommand, EngageParams, Engagement, Engager, Pointing};
+use super::engage::{EngageCommand, EngageMode, EngageParams, Engagement, Engager, Pointing};
 use super::eval::{EvalParams, EvalSample, Evaluator, RstaFigures};
 use super::gaze::{BaseYaw, GazeControl, GazeControlParams, GazeGoal};
 use super::mission::{Mission, MissionParams, Report};
+use super::patch::{PatchParams, PatchTracker};
 use super::track::{DetectionSet, TrackSet, Tracker, TrackerParams};
 use super::world::{FrameTruth, Scenario, ScenarioParams};
 use crate::sim::SimError;
@@ -194,6 +195,8 @@ pub struct ImoNodeParams {
     pub skip_rate_deg_s: f64,
     /// Detections larger than this fraction of the frame are dropped.
     pub max_area_fraction: f64,
+    /// The engaged target's template tracker.
+    pub patch: PatchParams,
 }
 
 impl Default for ImoNodeParams {
@@ -202,27 +205,132 @@ impl Default for ImoNodeParams {
             imo: ImoParams::default(),
             skip_rate_deg_s: 30.0,
             max_area_fraction: 0.2,
+            patch: PatchParams::default(),
         }
     }
 }
 
-/// The independent-motion SP node (a thin wrapper of rcs-vision's detector).
+/// The independent-motion SP node: rcs-vision's detector on every frame, and the
+/// engaged target's template tracker ([`PatchTracker`]) around its predicted position.
 pub struct ImoNode {
     params: ImoNodeParams,
     detector: ImoDetector,
     imo: ImoDetections,
+    patch: PatchTracker,
+    dets: DetectionSet,
     input: Option<Reader<RstaFrame>>,
+    tracks: Option<Reader<TrackSet>>,
+    engagement: Option<Reader<Engagement>>,
     out: Option<Writer<DetectionSet>>,
+}
+
+impl ImoNode {
+    /// The template tracker's part of a frame: seed, search and confirm the engaged
+    /// target's template, putting its match first in `self.dets`.
+    fn track_patch(&mut self, img: &rcs_vision::image::ImageView<'_, u8>, eng: Option<Engagement>) {
+        if !self.params.patch.enabled {
+            return;
+        }
+        let t = self.dets.time_s;
+        let engaged = eng.filter(|e| {
+            matches!(
+                e.mode,
+                EngageMode::Acquiring
+                    | EngageMode::Tracking
+                    | EngageMode::Predicting
+                    | EngageMode::Searching
+            )
+        });
+        let track = engaged.and_then(|e| {
+            let id = e.target_id?;
+            let r = self.tracks.as_mut()?;
+            let g = r.read()?;
+            g.value.get(id).copied()
+        });
+        let Some(track) = track else {
+            self.patch.clear();
+            return;
+        };
+        let (az, tilt) = track.predict(t);
+        let Some(predicted) = self.dets.project(az, tilt) else {
+            return;
+        };
+        // The detector's objects near the prediction (the nearest seeds, any confirms).
+        let gate = self.params.patch.seed_gate_px;
+        let (cx, cy) = (
+            (self.dets.size.0 as f64 - 1.0) / 2.0,
+            (self.dets.size.1 as f64 - 1.0) / 2.0,
+        );
+        let nearest = |d: &DetectionSet, at: (f64, f64)| {
+            d.objects
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| !o.patch)
+                .map(|(j, o)| {
+                    let (x, y) = (o.offset_px.0 + cx, o.offset_px.1 + cy);
+                    (j, (x - at.0).hypot(y - at.1))
+                })
+                .filter(|x| x.1 <= gate)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|x| x.0)
+        };
+        let seed = |p: &mut PatchTracker, d: &DetectionSet, j: usize| {
+            let o = &d.objects[j];
+            let b = o.bbox;
+            p.cut(
+                img,
+                track.id,
+                (o.offset_px.0 + cx, o.offset_px.1 + cy),
+                (b.x1 - b.x0 + 1, b.y1 - b.y0 + 1),
+                t,
+            )
+        };
+        if self.patch.id() != Some(track.id) {
+            self.patch.clear();
+            if let Some(j) = nearest(&self.dets, predicted) {
+                seed(&mut self.patch, &self.dets, j);
+            }
+            return;
+        }
+        let Some(m) = self.patch.search(img, track.id, predicted) else {
+            // Lost by the template: a detection near the prediction re-seeds it.
+            if let Some(j) = nearest(&self.dets, predicted) {
+                seed(&mut self.patch, &self.dets, j);
+            }
+            return;
+        };
+        // The detector's objects on the match confirm it (and are the same object).
+        let (hw, hh) = (m.size.0 as f64 / 2.0 + 2.0, m.size.1 as f64 / 2.0 + 2.0);
+        let before = self.dets.objects.len();
+        self.dets.objects.retain(|o| {
+            let (x, y) = (o.offset_px.0 + cx, o.offset_px.1 + cy);
+            o.patch || (x - m.x).abs() > hw || (y - m.y).abs() > hh
+        });
+        if self.dets.objects.len() < before {
+            self.patch.confirm(t);
+        }
+        if !self.patch.fresh(t) {
+            self.patch.clear();
+            return;
+        }
+        self.dets.push_front_at(m.x, m.y, m.size, m.ncc);
+        if m.ncc < self.patch.params().refresh_ncc {
+            self.patch.recut(img, (m.x, m.y));
+        }
+    }
 }
 
 impl SensoryProcessing for ImoNode {
     fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
         self.input = Some(ports.reader("frame")?);
         self.out = Some(ports.writer("detections")?);
+        self.tracks = Some(ports.reader("tracks")?);
+        self.engagement = Some(ports.reader("engagement")?);
         Ok(())
     }
 
     fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let eng = latest(&mut self.engagement);
         let input = self.input.as_mut().ok_or_else(|| missing("imo input"))?;
         let Some(g) = input.read_changed() else {
             return Ok(());
@@ -237,25 +345,26 @@ impl SensoryProcessing for ImoNode {
                 .process(&f.image.view(), &mut self.imo)
                 .map_err(|e| NodeError::new(format!("{IMO}: {e}")))?;
         }
-        let (index, time, head, yaw, focal, size) = (
+        self.dets.fill_from(
+            &self.imo,
             f.frame_index,
             f.time_s,
             f.head_rad,
             f.odom[2],
             f.focal_px,
             f.image.size(),
+            self.params.max_area_fraction,
         );
+        if skipped {
+            self.dets.skipped = true;
+            self.dets.objects.clear();
+        }
+        let image = f.image.view();
+        self.track_patch(&image, eng);
         drop(g);
-        let imo = &self.imo;
-        let max_area = self.params.max_area_fraction;
+        let dets = &self.dets;
         let out = self.out.as_mut().ok_or_else(|| missing("imo output"))?;
-        out.write_reusing(ctx.now(), DetectionSet::new, |d| {
-            d.fill_from(imo, index, time, head, yaw, focal, size, max_area);
-            if skipped {
-                d.skipped = true;
-                d.objects.clear();
-            }
-        });
+        out.write_reusing(ctx.now(), DetectionSet::new, |d| d.clone_from(dets));
         Ok(())
     }
 }
@@ -550,14 +659,21 @@ pub fn register_with(
         let q: ImoNodeParams = p.parse()?;
         let detector =
             ImoDetector::new(q.imo.clone()).map_err(|e| NodeError::new(format!("{IMO}: {e}")))?;
+        let patch = PatchTracker::new(q.patch.clone()).map_err(|e| err(IMO, e))?;
         Ok(NodeDecl::sp(ImoNode {
             params: q,
             detector,
             imo: ImoDetections::new(),
+            patch,
+            dets: DetectionSet::new(),
             input: None,
+            tracks: None,
+            engagement: None,
             out: None,
         })
         .reads::<RstaFrame>("frame")
+        .reads::<TrackSet>("tracks")
+        .reads::<Engagement>("engagement")
         .writes::<DetectionSet>("detections"))
     })?;
     registry.register(TRACKS, |p: &Params| {

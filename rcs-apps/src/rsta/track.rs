@@ -35,6 +35,8 @@ pub struct Detection {
     pub score: f32,
     /// Flagged pixels.
     pub area: usize,
+    /// Found by the template tracker ([`super::patch`]), not by the motion detector.
+    pub patch: bool,
 }
 
 /// The detections of one frame (the `detections` world-model entry).
@@ -112,8 +114,61 @@ impl DetectionSet {
                 tilt_rad: head.1 + dt,
                 score: o.score,
                 area: o.area,
+                patch: false,
             });
         }
+    }
+}
+
+impl DetectionSet {
+    /// The principal point of this set's frame, pixels.
+    fn principal_point(&self) -> (f64, f64) {
+        (
+            (self.size.0 as f64 - 1.0) / 2.0,
+            (self.size.1 as f64 - 1.0) / 2.0,
+        )
+    }
+
+    /// Where a direction (azimuth in the odometry frame, tilt) falls in this set's frame,
+    /// pixels; `None` when it is behind or far beside the camera.
+    pub fn project(&self, az_rad: f64, tilt_rad: f64) -> Option<(f64, f64)> {
+        let dp = wrap_angle(az_rad - self.yaw_rad - self.pan_rad);
+        let dt = tilt_rad - self.tilt_rad;
+        if dp.abs() > 1.3 || dt.abs() > 1.3 {
+            return None;
+        }
+        let (cx, cy) = self.principal_point();
+        // The inverse of `image_offset_to_angles`.
+        Some((cx - self.focal_px * dp.tan(), cy - self.focal_px * dt.tan()))
+    }
+
+    /// Puts a detection centred at image position `(x, y)` with a box of `size` first
+    /// (the template tracker's match: the best measurement of the frame).
+    pub fn push_front_at(&mut self, x: f64, y: f64, size: (usize, usize), score: f32) {
+        let (cx, cy) = self.principal_point();
+        let (ox, oy) = (x - cx, y - cy);
+        let (dp, dt) = rcs_motion::gaze::image_offset_to_angles(ox, oy, self.focal_px);
+        let half = |c: f64, s: usize, max: usize| {
+            let a = (c - (s / 2) as f64).round().max(0.0) as usize;
+            (a.min(max - 1), (a + s - 1).min(max - 1))
+        };
+        let (x0, x1) = half(x, size.0, self.size.0.max(1));
+        let (y0, y1) = half(y, size.1, self.size.1.max(1));
+        if self.objects.len() >= MAX_DETECTIONS {
+            self.objects.pop();
+        }
+        self.objects.insert(
+            0,
+            Detection {
+                bbox: PixelBox { x0, y0, x1, y1 },
+                offset_px: (ox, oy),
+                az_rad: wrap_angle(self.yaw_rad + self.pan_rad + dp),
+                tilt_rad: self.tilt_rad + dt,
+                score,
+                area: size.0 * size.1,
+                patch: true,
+            },
+        );
     }
 }
 
@@ -225,6 +280,11 @@ pub struct TrackerParams {
     /// ignored, degrees: a ground vehicle seen from a mast about as high as the vehicle
     /// reaches the horizon at most; the hills behind it and the sky rise above it.
     pub max_elevation_deg: f64,
+    /// Detections whose centre is higher than this above the horizon are ignored,
+    /// degrees: a ground vehicle's centre is below the mast's height, so below the
+    /// horizon of the flat terrain (the margin is for the mount's shake); spurs on the
+    /// hills' edges sit above it.
+    pub max_centre_elevation_deg: f64,
     /// Detections whose box comes this close to the frame's border are ignored, pixels
     /// (the detector's border artefacts; a vehicle entering the view is taken a few
     /// frames later).
@@ -249,6 +309,7 @@ impl Default for TrackerParams {
             max_rate_deg_s: 40.0,
             max_tilt_rate_deg_s: 2.0,
             max_elevation_deg: 2.5,
+            max_centre_elevation_deg: 0.5,
             border_px: 2,
             confirm_hits: 4,
             max_misses: 8,
@@ -301,6 +362,12 @@ impl TrackerParams {
             "must be >= 0",
         )?;
         check(
+            self.max_centre_elevation_deg.is_finite(),
+            "max_centre_elevation_deg",
+            self.max_centre_elevation_deg,
+            "must be finite",
+        )?;
+        check(
             self.max_elevation_deg.is_finite(),
             "max_elevation_deg",
             self.max_elevation_deg,
@@ -346,6 +413,7 @@ impl TrackerParams {
         let cy = (d.size.1 as f64 - 1.0) / 2.0;
         let top = d.tilt_rad - ((o.bbox.y0 as f64 - cy) / d.focal_px.max(1e-9)).atan();
         top <= self.max_elevation_deg.to_radians()
+            && o.tilt_rad <= self.max_centre_elevation_deg.to_radians()
             && o.bbox.x0 >= b
             && o.bbox.y0 >= b
             && o.bbox.x1 + b < d.size.0
@@ -384,7 +452,7 @@ impl Tracker {
     pub fn update(&mut self, d: &DetectionSet) {
         let t = d.time_s;
         let p = &self.params;
-        if d.skipped {
+        if d.skipped && d.objects.is_empty() {
             self.tracks.retain(|k| t - k.last_seen_s <= p.max_coast_s);
             return;
         }
@@ -449,7 +517,8 @@ impl Tracker {
             let (az, tilt) = k.predict(t);
             let in_view = wrap_angle(az - d.yaw_rad - d.pan_rad).abs() < half_w
                 && (tilt - d.tilt_rad).abs() < half_h;
-            if in_view {
+            // A skipped frame (the detector did not run) is no evidence of absence.
+            if in_view && !d.skipped {
                 k.misses += 1;
             }
             k.confidence = k.hits as f32 / (k.hits + k.misses) as f32;
@@ -534,6 +603,21 @@ mod tests {
             "{}",
             k.az_rate_rad_s
         );
+        assert_eq!(tr.tracks().len(), 1);
+    }
+
+    #[test]
+    fn detections_centred_above_the_horizon_make_no_track() {
+        let mut tr = Tracker::new(TrackerParams::default()).unwrap();
+        for k in 0..8 {
+            let mut d = set(k as f64 * 0.05, &[0.1]);
+            d.objects[0].tilt_rad = 1f64.to_radians();
+            tr.update(&d);
+        }
+        assert!(tr.tracks().is_empty(), "{:?}", tr.tracks());
+        let mut d = set(0.5, &[0.1]);
+        d.objects[0].tilt_rad = -1f64.to_radians();
+        tr.update(&d);
         assert_eq!(tr.tracks().len(), 1);
     }
 
