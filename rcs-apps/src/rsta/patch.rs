@@ -24,7 +24,8 @@
 //! let mut p = PatchTracker::new(PatchParams::default()).unwrap();
 //! p.cut(&img.view(), 1, (30.0, 20.0), (12, 8), 0.0);
 //! let m = p.search(&img.view(), 1, (33.0, 22.0)).unwrap();
-//! assert!((m.x - 30.0).abs() < 0.5 && (m.y - 20.0).abs() < 0.5, "{m:?}");
+//! // The integer peak is exact; the sub-pixel fit moves it by at most half a pixel.
+//! assert!((m.x - 30.0).abs() <= 0.5 && (m.y - 20.0).abs() <= 0.5, "{m:?}");
 //! ```
 
 use serde::{Deserialize, Serialize};
