@@ -20,6 +20,35 @@ fn blackboard(c: &mut Criterion) {
     });
 }
 
+/// The previous design in the same run, for the ratio: an `arc-swap` cell whose writer
+/// recycles the value before last through `Arc::get_mut` (what the blackboard did before
+/// its slot scheme).
+fn arc_swap_baseline(c: &mut Criterion) {
+    use arc_swap::ArcSwapOption;
+    use std::sync::Arc;
+    let cell: ArcSwapOption<(u64, [u64; 2])> = ArcSwapOption::empty();
+    let mut spare: Option<Arc<(u64, [u64; 2])>> = None;
+    let mut i = 0u64;
+    c.bench_function("arc_swap_write_read_16B", |b| {
+        b.iter(|| {
+            i += 1;
+            let v = black_box([i, i]);
+            let fresh = match spare.take() {
+                Some(mut a) => match Arc::get_mut(&mut a) {
+                    Some(slot) => {
+                        *slot = (i, v);
+                        a
+                    }
+                    None => Arc::new((i, v)),
+                },
+                None => Arc::new((i, v)),
+            };
+            spare = cell.swap(Some(fresh));
+            black_box(cell.load().as_ref().map(|s| s.1))
+        })
+    });
+}
+
 fn sim_200_nodes(c: &mut Criterion) {
     let mut cfg = HierarchyConfig::new("b")
         .level(Level::Servo, PeriodSpec::Millis(1.0))
@@ -39,5 +68,5 @@ fn sim_200_nodes(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, blackboard, sim_200_nodes);
+criterion_group!(benches, blackboard, arc_swap_baseline, sim_200_nodes);
 criterion_main!(benches);

@@ -1,22 +1,29 @@
 //! The world-model blackboard: typed, stamped latest values with one writer each.
 //!
 //! An entry holds the latest [`Stamped`] value (hierarchy time, sequence number, writing
-//! node) behind an [`arc_swap::ArcSwapOption`]: a read takes a reference-counted
-//! snapshot without locking, so **reads never block the writer** and a large value (a
-//! camera frame) is shared, never copied. Each [`Reader`] keeps the sequence number it
+//! node) in an `Arc`, published by its single writer in one of a few recycled slots
+//! (the private `latest` module has the protocol): a read pins the published slot
+//! without locking, so **reads never block the writer, and the writer never waits for a
+//! reader**; a large value (a camera frame) is shared, never copied. Each [`Reader`] keeps the sequence number it
 //! last read, so it can ask [`Reader::has_changed`] ("changed since my last read"), as
 //! with `tokio::sync::watch`. An entry can keep a bounded history of its last N values
 //! ([`Reader::history`]) for nodes that filter over time.
 //!
-//! The [`Writer`] recycles the buffer of the value before last when no reader still
-//! holds it, so a steady writer of small values does not allocate per write.
+//! The [`Writer`] recycles the buffer of a value no reader still looks at (or holds an
+//! `Arc` of), so a steady writer does not allocate per write: with readers that drop
+//! their [`ReadGuard`]s within their cycle, two buffers alternate. A reader that holds
+//! a guard across writes makes the writer add a slot (an allocation, once) rather than
+//! wait; slots are kept, with their last value, until the entry is dropped.
 //!
 //! Handles are made by the hierarchy when it is built (one writer per entry is checked
 //! there), and taken by nodes in their `configure` hook through
 //! [`Ports`](crate::Ports). From outside the hierarchy (tests, a simulator front end),
 //! use [`Blackboard::reader`] or [`Blackboard::latest`].
 
-use arc_swap::{ArcSwapOption, Guard};
+mod latest;
+
+use arc_swap::ArcSwapOption;
+use latest::{CellWriter, LatestCell, Pinned};
 use std::any::{Any, TypeId};
 use std::collections::BTreeMap;
 use std::ops::Deref;
@@ -43,7 +50,7 @@ pub struct Stamped<T> {
 
 pub(crate) struct EntryInner<T> {
     name: Arc<str>,
-    latest: ArcSwapOption<Stamped<T>>,
+    latest: Arc<LatestCell<Stamped<T>>>,
     seq: AtomicU64,
     history: Box<[ArcSwapOption<Stamped<T>>]>,
 }
@@ -52,7 +59,7 @@ impl<T: Send + Sync + 'static> EntryInner<T> {
     pub(crate) fn new(name: &str, history: usize) -> Self {
         EntryInner {
             name: name.into(),
-            latest: ArcSwapOption::empty(),
+            latest: Arc::new(LatestCell::new()),
             seq: AtomicU64::new(0),
             history: (0..history).map(|_| ArcSwapOption::empty()).collect(),
         }
@@ -98,7 +105,7 @@ pub struct Writer<T: Send + Sync + 'static> {
     entry: Arc<EntryInner<T>>,
     node: NodeId,
     node_name: Arc<str>,
-    spare: Option<Arc<Stamped<T>>>,
+    cell: CellWriter<Stamped<T>>,
     observer: ObserverSlot,
 }
 
@@ -109,11 +116,19 @@ impl<T: Send + Sync + 'static> Writer<T> {
         node_name: Arc<str>,
         observer: ObserverSlot,
     ) -> Self {
+        let Some(cell) = CellWriter::new(entry.latest.clone()) else {
+            // The hierarchy hands out one writer per entry (checked when it is built);
+            // two live writers would break the single-writer slot protocol.
+            panic!(
+                "rcs-core: a second writer of blackboard entry `{}` (bug)",
+                entry.name
+            );
+        };
         Writer {
             entry,
             node,
             node_name,
-            spare: None,
+            cell,
             observer,
         }
     }
@@ -124,46 +139,50 @@ impl<T: Send + Sync + 'static> Writer<T> {
     }
 
     /// Writes `value` stamped with `time` (normally `ctx.now()`); returns its sequence
-    /// number. Lock-free; allocates only when a reader still holds the value before last
-    /// (or an observer is installed, or the entry keeps a history).
+    /// number. Lock-free and wait-free; allocates only when readers still look at or hold
+    /// every spare buffer (or an observer is installed, or the entry keeps a history).
     pub fn write(&mut self, time: HierarchyTime, value: T) -> u64 {
         let seq = self.entry.seq.load(Ordering::Relaxed) + 1;
-        let fresh = match self.spare.take() {
-            Some(mut a) => match Arc::get_mut(&mut a) {
-                Some(slot) => {
-                    slot.value = value;
-                    slot.time = time;
-                    slot.seq = seq;
-                    slot.writer = self.node;
-                    a
-                }
-                None => Arc::new(Stamped {
-                    value,
-                    time,
-                    seq,
-                    writer: self.node,
-                }),
-            },
-            None => Arc::new(Stamped {
-                value,
-                time,
-                seq,
-                writer: self.node,
-            }),
+        let writer = self.node;
+        let wants_arc = self.wants_arc();
+        let stamped = Stamped {
+            value,
+            time,
+            seq,
+            writer,
         };
-        self.publish(fresh, time, seq)
+        let published = self.cell.publish(|slot| match slot {
+            Some(arc) => match Arc::get_mut(arc) {
+                Some(s) => {
+                    *s = stamped;
+                    None
+                }
+                None => Some(Arc::new(stamped)),
+            },
+            None => Some(Arc::new(stamped)),
+        });
+        let Some(published) = published else {
+            return seq; // unreachable: the closure returns Some when given no slot
+        };
+        let fresh = wants_arc.then(|| published.clone());
+        self.after_publish(time, seq, fresh)
     }
 
-    fn publish(&mut self, fresh: Arc<Stamped<T>>, time: HierarchyTime, seq: u64) -> u64 {
+    /// `true` when the history or an observer takes a clone of each value.
+    #[inline]
+    fn wants_arc(&self) -> bool {
+        !self.entry.history.is_empty() || self.observer.get().is_some()
+    }
+
+    /// History, sequence number and observer after a value is published (`fresh`: the
+    /// published value, when [`Self::wants_arc`]).
+    fn after_publish(&self, time: HierarchyTime, seq: u64, fresh: Option<Arc<Stamped<T>>>) -> u64 {
         let hist = &self.entry.history;
-        if !hist.is_empty() {
-            hist[(seq % hist.len() as u64) as usize].store(Some(fresh.clone()));
+        if let (Some(v), false) = (&fresh, hist.is_empty()) {
+            hist[(seq % hist.len() as u64) as usize].store(Some(v.clone()));
         }
-        let observer = self.observer.get();
-        let observed = observer.map(|_| fresh.clone());
-        self.spare = self.entry.latest.swap(Some(fresh));
         self.entry.seq.store(seq, Ordering::Release);
-        if let (Some(obs), Some(v)) = (observer, observed) {
+        if let (Some(obs), Some(v)) = (self.observer.get(), fresh) {
             let value: AnyValue = v;
             obs.on_write(&WriteEvent {
                 entry: &self.entry.name,
@@ -179,10 +198,10 @@ impl<T: Send + Sync + 'static> Writer<T> {
         seq
     }
 
-    /// Writes a value built in place: when the buffer of the value before last is free
-    /// (no reader, observer or history holds it), `fill` overwrites that value (an image
-    /// keeps its allocation); otherwise `make` builds a fresh one first. `fill` must set
-    /// the whole value. Returns the sequence number. This is how large values (camera
+    /// Writes a value built in place: when a spare buffer is free (no reader, observer
+    /// or history looks at or holds it), `fill` overwrites that value (an image keeps
+    /// its allocation); otherwise `make` builds a fresh one first. `fill` must set the
+    /// whole value. Returns the sequence number. This is how large values (camera
     /// frames) are written every cycle without allocating.
     pub fn write_reusing(
         &mut self,
@@ -191,18 +210,30 @@ impl<T: Send + Sync + 'static> Writer<T> {
         fill: impl FnOnce(&mut T),
     ) -> u64 {
         let seq = self.entry.seq.load(Ordering::Relaxed) + 1;
-        if let Some(mut a) = self.spare.take()
-            && let Some(slot) = Arc::get_mut(&mut a)
-        {
-            fill(&mut slot.value);
-            slot.time = time;
-            slot.seq = seq;
-            slot.writer = self.node;
-            return self.publish(a, time, seq);
-        }
-        let mut v = make();
-        fill(&mut v);
-        self.write(time, v)
+        let writer = self.node;
+        let wants_arc = self.wants_arc();
+        let published = self.cell.publish(|slot| {
+            if let Some(s) = slot.and_then(|arc| Arc::get_mut(arc)) {
+                fill(&mut s.value);
+                s.time = time;
+                s.seq = seq;
+                s.writer = writer;
+                return None;
+            }
+            let mut value = make();
+            fill(&mut value);
+            Some(Arc::new(Stamped {
+                value,
+                time,
+                seq,
+                writer,
+            }))
+        });
+        let Some(published) = published else {
+            return seq; // unreachable: the closure returns Some when given no slot
+        };
+        let fresh = wants_arc.then(|| published.clone());
+        self.after_publish(time, seq, fresh)
     }
 
     /// Sequence number of the last write (0 before the first).
@@ -211,27 +242,19 @@ impl<T: Send + Sync + 'static> Writer<T> {
     }
 }
 
-/// A borrowed snapshot of an entry's latest value (cheap, lock-free). Do not hold it
-/// across cycles; use [`Reader::latest_arc`] to keep a value.
+/// A borrowed snapshot of an entry's latest value (cheap, lock-free). While it lives,
+/// the writer does not reuse its buffer (it takes or adds another one, never waits), so
+/// do not hold it across cycles; use [`Reader::latest_arc`] to keep a value.
 pub struct ReadGuard<T> {
-    guard: Guard<Option<Arc<Stamped<T>>>>,
+    pin: Pinned<Stamped<T>>,
 }
 
 impl<T> Deref for ReadGuard<T> {
     type Target = Stamped<T>;
+    #[inline]
     fn deref(&self) -> &Stamped<T> {
-        // Constructed only when the option is Some; see `Reader::snapshot`.
-        match self.guard.as_ref() {
-            Some(v) => v,
-            None => unreachable_stamped(),
-        }
+        self.pin.arc()
     }
-}
-
-#[cold]
-fn unreachable_stamped() -> ! {
-    // A ReadGuard is only built from a loaded `Some`.
-    panic!("rcs-core: ReadGuard built from an empty entry (bug)")
 }
 
 /// A read handle of one entry; any number per entry. Keeps the sequence number it last
@@ -260,13 +283,9 @@ impl<T: Send + Sync + 'static> Reader<T> {
         &self.entry.name
     }
 
+    #[inline]
     fn snapshot(&self) -> Option<ReadGuard<T>> {
-        let guard = self.entry.latest.load();
-        if guard.is_some() {
-            Some(ReadGuard { guard })
-        } else {
-            None
-        }
+        self.entry.latest.load().map(|pin| ReadGuard { pin })
     }
 
     /// `true` when a value newer than the one this reader last read has been written.
