@@ -20,6 +20,7 @@ pub mod recorder;
 pub mod replay;
 pub mod ros;
 pub mod schema;
+mod sink;
 pub mod tools;
 
 pub use error::LogError;

@@ -15,7 +15,6 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
@@ -27,6 +26,7 @@ use serde::Serialize;
 
 use crate::LogError;
 use crate::schema::{ChannelKind, ImageEncoding, Payload, encode_payload};
+use crate::sink::FileSink;
 
 /// Topic of the channel on which the recorder writes its own statistics at the end.
 pub const STATS_TOPIC: &str = "/rcs/recorder_stats";
@@ -463,7 +463,12 @@ impl Recorder {
             .chunk_size(Some(config.chunk_size_bytes))
             .profile("")
             .library(format!("rcs-log {}", env!("CARGO_PKG_VERSION")));
-        let mut writer = opts.create(BufWriter::with_capacity(1 << 20, file))?;
+        // Twice the chunk size: a whole chunk, header rewrite included, reaches the file
+        // in one write (see `sink`).
+        let buffer = usize::try_from(config.chunk_size_bytes.saturating_mul(2))
+            .unwrap_or(usize::MAX)
+            .clamp(1 << 20, 64 << 20);
+        let mut writer = opts.create(FileSink::new(file, buffer))?;
 
         // Self-description first, so even a crashed log describes itself.
         let mut run = BTreeMap::new();
@@ -652,7 +657,7 @@ fn channel_reports(shared: &Shared) -> Vec<ChannelReport> {
         .collect()
 }
 
-type McapWriter = mcap::Writer<BufWriter<File>>;
+type McapWriter = mcap::Writer<FileSink>;
 
 struct WriterTotals {
     message_bytes: u64,
@@ -803,8 +808,8 @@ fn writer_loop(
     writer.finish()?;
     let file = writer
         .into_inner()
-        .into_inner()
-        .map_err(|e| LogError::Writer(format!("flush: {}", e.error())))?;
+        .into_file()
+        .map_err(|(_, e)| LogError::Writer(format!("flush: {e}")))?;
     let file_bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
     let cpu_seconds = match (cpu0, thread_cpu_seconds()) {
         (Some(a), Some(b)) => Some(b - a),
