@@ -364,3 +364,47 @@ fn settling_keeps_an_overshoot_rather_than_steering_back_towards_the_hazard() {
     let c = a.update(t + 0.05, odo(yaw + 0.2), None).unwrap();
     assert!(c.turn_rate_rad_s < 0.0, "{c:?}");
 }
+
+#[test]
+fn a_corridor_hazard_must_persist_unless_it_is_close() {
+    let p = AvoidParams {
+        corridor_persist: 3,
+        corridor_urgent_factor: 2.0,
+        ..params()
+    };
+    // A surface off to the left (outside the sector ahead) whose depth puts it in the
+    // robot's corridor: 0.6 * 0.8 = 0.48 is over the stop threshold, under twice it.
+    let side = blob(25.0, 30.0, 0.8);
+    fn obs(f: &Image<f32>) -> DivergenceObservation<'_> {
+        DivergenceObservation {
+            field: f.view(),
+            pan_rad: 0.0,
+        }
+    }
+    let mut a = Avoider::new(p.clone(), 0.0).unwrap();
+    let mut modes = vec![];
+    for k in 0..3 {
+        let c = a
+            .update(0.3 * k as f64, odo(0.0), Some(&obs(&side)))
+            .unwrap();
+        assert!(a.maps().corridor > p.stop_divergence_per_s as f32, "{k}");
+        assert!(a.maps().ahead_mean < p.stop_divergence_per_s as f32, "{k}");
+        modes.push(c.mode);
+    }
+    assert_eq!(
+        modes,
+        vec![AvoidMode::Wander, AvoidMode::Wander, AvoidMode::Stop]
+    );
+    // A field without it in between starts the count again.
+    let mut b = Avoider::new(p.clone(), 0.0).unwrap();
+    let clear = Image::<f32>::new(W, H);
+    for (k, f) in [&side, &side, &clear, &side, &side].into_iter().enumerate() {
+        let c = b.update(0.3 * k as f64, odo(0.0), Some(&obs(f))).unwrap();
+        assert_eq!(c.mode, AvoidMode::Wander, "{k}");
+    }
+    // Close (over twice the threshold): at once.
+    let close = blob(25.0, 30.0, 1.2);
+    let mut c = Avoider::new(p, 0.0).unwrap();
+    let cmd = c.update(0.0, odo(0.0), Some(&obs(&close))).unwrap();
+    assert_eq!(cmd.mode, AvoidMode::Stop);
+}

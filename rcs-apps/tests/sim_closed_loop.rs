@@ -7,7 +7,10 @@
 //! figures and assert the targets (0 collisions, distance >= 50% of nominal).
 //! `RCS_SIM_TRACE=1` prints the last seconds before the first collision; `RCS_SIM_DIAG=1`
 //! prints how far the footprint could truly have gone on at each stop (ground truth for
-//! judging false alarms: the behaviour never sees it).
+//! judging false alarms: the behaviour never sees it), and the time and distance (forward,
+//! backward) spent in each mode; with `RCS_SIM_DIAG_STOPS=1` also, for each stop made by
+//! the corridor test, the true range, forward and lateral offset of the surface along the
+//! bearing of the column that raised it.
 
 use rcs_apps::indoor::{
     AvoidParams, CamusDivergence, ClosedLoop, DivergenceSource, HarnessParams, RunSummary,
@@ -59,14 +62,47 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     let steps = (seconds / 0.01).round() as u64;
     let diag = std::env::var_os("RCS_SIM_DIAG").is_some();
     let (mut last_stops, mut free_at_stop, mut corridor_stops) = (0, Vec::new(), 0);
+    let mut free_corridor = Vec::new();
+    // Time and distance (forward, backward) per mode.
+    let mut per_mode: std::collections::BTreeMap<String, (f64, f64, f64)> = Default::default();
     for i in 0..steps {
         lp.step().unwrap();
+        if diag {
+            let e = per_mode
+                .entry(format!("{:?}", lp.avoider.mode()))
+                .or_default();
+            let v = lp.robot.twist().v_m_s * 0.01;
+            e.0 += 0.01;
+            if v >= 0.0 {
+                e.1 += v;
+            } else {
+                e.2 -= v;
+            }
+        }
         if diag && lp.avoider.stops() != last_stops {
             // Diagnostics only: how far the footprint could really have gone straight on.
             last_stops = lp.avoider.stops();
-            free_at_stop.push(free_ahead(&lp.world, lp.robot.pose));
+            let free = free_ahead(&lp.world, lp.robot.pose);
+            free_at_stop.push(free);
             let m = lp.avoider.maps();
-            corridor_stops += usize::from(m.corridor > m.ahead_mean);
+            if m.corridor > m.ahead_mean {
+                corridor_stops += 1;
+                free_corridor.push(free);
+                let b = m.corridor_bearing_rad;
+                let r = ray_depth(&lp.world, lp.robot.pose, b);
+                if std::env::var_os("RCS_SIM_DIAG_STOPS").is_some() {
+                    println!(
+                        "stop t {:.1} bearing {:5.1} est_div {:.2} true: range {:.2} forward {:.2} lateral {:.2} free {:.2}",
+                        lp.time_s(),
+                        b.to_degrees(),
+                        m.corridor / lp.avoider.maps().params().corridor_weight as f32,
+                        r,
+                        r * b.cos(),
+                        r * b.sin(),
+                        free
+                    );
+                }
+            }
         }
         if trace && i % 5 == 0 {
             // Diagnostics only: the true clearance never reaches the behaviour.
@@ -81,7 +117,7 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
                 lp.pan_rad().to_degrees(),
                 c
             ));
-            if log.len() > 120 {
+            if log.len() > 400 {
                 log.pop_front();
             }
             if lp.robot.collisions.count() > 0 {
@@ -104,6 +140,20 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
             q(0.5),
             q(0.9)
         );
+        free_corridor.sort_by(f64::total_cmp);
+        let qc = |f: f64| free_corridor.get(((free_corridor.len() as f64 - 1.0) * f) as usize);
+        println!(
+            "{name}: corridor stops: free q10 {:?} median {:?} q90 {:?}",
+            qc(0.1),
+            qc(0.5),
+            qc(0.9)
+        );
+        for (mode, (t, fwd, back)) in &per_mode {
+            println!(
+                "{name}: {mode:>8}: {:5.1}% of the time, forward {fwd:6.1} m, backward {back:5.1} m",
+                100.0 * t / seconds
+            );
+        }
     }
     if let Some(dir) = std::env::var_os("RCS_SIM_OUT") {
         let dir = std::path::PathBuf::from(dir);
@@ -145,6 +195,20 @@ fn free_ahead(world: &World, pose: rcs_apps::sim::Pose2) -> f64 {
         d += 0.02;
     }
     d
+}
+
+/// Range to the first surface along `bearing` from the robot (up to 5 m): ground truth for
+/// diagnostics.
+fn ray_depth(world: &World, pose: rcs_apps::sim::Pose2, bearing: f64) -> f64 {
+    let dir = rcs_apps::sim::Vec2::from_angle(pose.yaw + bearing);
+    let mut d = 0.0;
+    loop {
+        let c = world.clearance(pose.position() + dir.scale(d));
+        if c < 0.005 || d > 5.0 {
+            return d;
+        }
+        d += c.max(0.005);
+    }
 }
 
 fn nominal(seconds: f64) -> f64 {

@@ -128,6 +128,14 @@ pub struct AvoidParams {
     /// While settling after a turn away (blind: the flow is refilling), keep an overshoot
     /// of the turn instead of steering back towards the side the hazard was on.
     pub settle_keep_overshoot: bool,
+    /// Fresh divergence fields in a row whose corridor test must exceed the stop threshold
+    /// before the corridor alone stops the robot (a single field's peak is mostly noise:
+    /// a real surface persists as the robot approaches it). Until then the robot slows
+    /// down and steers by the hazard maps. 1: every field on its own.
+    pub corridor_persist: usize,
+    /// A corridor test above this factor times the stop threshold stops the robot at once,
+    /// whatever `corridor_persist` says (a close surface).
+    pub corridor_urgent_factor: f64,
 }
 
 impl Default for AvoidParams {
@@ -172,11 +180,13 @@ impl Default for AvoidParams {
             stall_command_fraction: 0.25,
             stall_speed_fraction: 0.25,
             settle_keep_overshoot: true,
+            corridor_persist: 1,
+            corridor_urgent_factor: 2.0,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -248,6 +258,7 @@ impl AvoidParams {
             ("backup_time_s", self.backup_time_s),
             ("speed_ramp_m_s2", self.speed_ramp_m_s2),
             ("stall_time_s", self.stall_time_s),
+            ("corridor_urgent_factor", self.corridor_urgent_factor),
         ];
         for (name, v) in non_negative {
             check(
@@ -324,6 +335,8 @@ impl AvoidParams {
             "stall_command_fraction" => self.stall_command_fraction = parse_value(key, value)?,
             "stall_speed_fraction" => self.stall_speed_fraction = parse_value(key, value)?,
             "settle_keep_overshoot" => self.settle_keep_overshoot = parse_value(key, value)?,
+            "corridor_persist" => self.corridor_persist = parse_value(key, value)?,
+            "corridor_urgent_factor" => self.corridor_urgent_factor = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -395,6 +408,9 @@ pub struct HazardMaps {
     /// Largest divergence of a column whose surface lies in the robot's corridor, times
     /// `corridor_weight`, 1/s.
     pub corridor: f32,
+    /// Bearing of the column behind `corridor` (relative to the base, positive left),
+    /// radians; 0 when no column is in the corridor.
+    pub corridor_bearing_rad: f64,
     row: Vec<f32>,
     /// Factor applied to the divergence before anything else (speed normalisation).
     gain: f32,
@@ -419,6 +435,7 @@ impl HazardMaps {
             ahead_divergence: 0.0,
             ahead_mean: 0.0,
             corridor: 0.0,
+            corridor_bearing_rad: 0.0,
             row: Vec::new(),
             gain: 1.0,
             depth_speed_m_s: params.cruise_speed_m_s,
@@ -454,6 +471,7 @@ impl HazardMaps {
         let ahead = p.ahead_half_width_deg.to_radians();
         let (mut ahead_sum, mut ahead_n) = (0.0f64, 0usize);
         let mut corridor_max = 0.0f64;
+        let mut corridor_bearing = 0.0f64;
         for v in self.divergence.iter_mut() {
             *v = 0.0;
         }
@@ -475,8 +493,9 @@ impl HazardMaps {
             let d_c = f64::from(dc);
             if p.corridor_half_width_m > 0.0 && d_c > 1e-6 && bearing.abs() < 1.4 {
                 let depth = 2.0 * self.depth_speed_m_s / d_c;
-                if (depth * bearing.tan()).abs() < p.corridor_half_width_m {
-                    corridor_max = corridor_max.max(d_c);
+                if (depth * bearing.tan()).abs() < p.corridor_half_width_m && d_c > corridor_max {
+                    corridor_max = d_c;
+                    corridor_bearing = bearing;
                 }
             }
             for (i, h) in self.divergence.iter_mut().enumerate() {
@@ -494,6 +513,7 @@ impl HazardMaps {
         };
         self.ahead_mean = mean_ahead as f32;
         self.corridor = (p.corridor_weight * corridor_max) as f32;
+        self.corridor_bearing_rad = corridor_bearing;
         self.ahead_divergence = self.ahead_mean.max(self.corridor);
         let mut best = 0;
         for i in 0..p.candidates {
@@ -600,6 +620,8 @@ pub struct Avoider {
     /// Since when the wheels have been stalled while commanded forward.
     stall_since_s: Option<f64>,
     stalls_total: usize,
+    /// Fresh fields in a row whose corridor test exceeded the stop threshold.
+    corridor_streak: usize,
 }
 
 impl Avoider {
@@ -629,6 +651,7 @@ impl Avoider {
             last_speed_m_s: 0.0,
             stall_since_s: None,
             stalls_total: 0,
+            corridor_streak: 0,
         })
     }
 
@@ -749,7 +772,19 @@ impl Avoider {
                 .divergence
                 .iter()
                 .all(|&d| f64::from(d) > p.boxed_in_divergence_per_s);
-            if f64::from(self.maps.ahead_divergence) > p.stop_divergence_per_s || all_hazard {
+            let corridor_alarm = f64::from(self.maps.corridor) > p.stop_divergence_per_s;
+            self.corridor_streak = if corridor_alarm {
+                self.corridor_streak + 1
+            } else {
+                0
+            };
+            if f64::from(self.maps.ahead_mean) > p.stop_divergence_per_s
+                || all_hazard
+                || (corridor_alarm && self.corridor_streak >= p.corridor_persist)
+                || f64::from(self.maps.corridor)
+                    > p.corridor_urgent_factor * p.stop_divergence_per_s
+            {
+                self.corridor_streak = 0;
                 self.stops.retain(|&t| now_s - t <= p.boxed_in_window_s);
                 if self.stops.len() < self.stops.capacity() {
                     self.stops.push(now_s);
