@@ -10,9 +10,7 @@
 //! setting (from `/proc/thread-self/stat`, Linux), which counts only the time this thread
 //! ran; compare it with a peer measured the same way (Python's `time.thread_time()`).
 //! `LIU_SET=k=v,k=v` changes the parameters of those CPU-time figures, and
-//! `LIU_BENCH_ONLY=TEXT` keeps the settings whose label contains TEXT, and
-//! `LIU_BENCH_SCALAR=1` runs them on the baseline (SSE2) build of the passes instead of
-//! the AVX2 build chosen at run time.
+//! `LIU_BENCH_ONLY=TEXT` keeps the settings whose label contains TEXT.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::Flow;
@@ -86,8 +84,6 @@ fn cpu_report() {
         let Ok(mut liu) = Liu::new(params) else {
             continue;
         };
-        // LIU_BENCH_SCALAR=1: the baseline build of the passes (no run-time AVX2 choice).
-        liu.use_simd(std::env::var_os("LIU_BENCH_SCALAR").is_none());
         let _ = liu.compute_into(&views, 2, &mut flow);
         let (Some(t0), w0) = (thread_cpu_seconds(), std::time::Instant::now()) else {
             return;

@@ -189,7 +189,6 @@ fn parity(k: &[f32]) -> Option<f32> {
 /// Horizontal correlation of a row-major `w x h` buffer with `k` (replicated borders).
 /// Symmetric and antisymmetric kernels (all Hermite and window kernels) are folded: each
 /// pair of taps `j, -j` costs one multiply.
-#[inline(always)]
 pub(crate) fn conv_h(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
     let r = k.len() / 2;
     let Some(sign) = parity(k) else {
@@ -228,7 +227,6 @@ pub(crate) fn conv_h(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]
 
 /// Vertical correlation of a row-major `w x h` buffer with `k` (replicated borders),
 /// folded like [`conv_h`].
-#[inline(always)]
 pub(crate) fn conv_v(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
     let Some(sign) = parity(k) else {
         return conv_v_general(src, dst, w, h, k);
@@ -458,19 +456,6 @@ impl HermiteBank {
         self.apply_generic(frames, mask, out)
     }
 
-    /// [`HermiteBank::apply_images_into`], inlined into its caller (so that a caller
-    /// compiled for a wider instruction set vectorizes the passes with it).
-    #[inline(always)]
-    pub(crate) fn apply_images_inline(
-        &mut self,
-        frames: &[Image<f32>],
-        mask: u32,
-        out: &mut [Image<f32>],
-    ) -> Result<()> {
-        self.apply_generic(frames, mask, out)
-    }
-
-    #[inline(always)]
     fn apply_generic<V: FrameRows>(
         &mut self,
         frames: &[V],

@@ -529,7 +529,6 @@ fn solve3_scaled(m: [f32; 6], r: [f32; 3]) -> [f32; 3] {
 /// The 10 product images of the fast fit: at every pixel, the sums over its
 /// motion-constraint equations (see [`equations`], whose expansion column is `c = e[2] +
 /// e[5]`) of `a a, a b, b b, a c, b c, c c, a d, b d, c d, d d`, in that order.
-#[inline(always)]
 fn products<const ORDER: u8>(
     d: &[Image<f32>],
     n: usize,
@@ -707,8 +706,6 @@ pub struct Liu {
     has_prev: bool,
     fill: GridFill,
     scratch: Vec<f32>,
-    warp_idx: Vec<u32>,
-    simd: bool,
 }
 
 /// Window passes of one product image: (horizontal kernel, vertical kernel, moment image).
@@ -784,8 +781,6 @@ impl Liu {
             has_prev: false,
             fill: GridFill::new(params.fill_scale, params.fill_sigma, params.fill_iterations),
             scratch: Vec::new(),
-            warp_idx: Vec::new(),
-            simd: true,
             params,
         })
     }
@@ -811,13 +806,6 @@ impl Liu {
     /// last pass on top of the warp.
     pub fn expansion(&self) -> &Image<f32> {
         &self.expansion
-    }
-
-    /// Allows (`true`, the default) or forbids the run-time choice of the AVX2 build of
-    /// the per-pass stages; `false` runs the baseline (SSE2) build, the reference the
-    /// fast build is tested against. Both compute the same arithmetic in the same order.
-    pub fn use_simd(&mut self, on: bool) {
-        self.simd = on;
     }
 
     /// Forgets the previous output (for the output stream's temporal smoothing).
@@ -988,38 +976,14 @@ impl Liu {
         Ok(())
     }
 
-    /// One warp-derivatives-fit-update pass at pyramid level `l`, with the AVX2 build of
-    /// the pass where the CPU has it (and [`Liu::use_simd`] allows it).
-    #[allow(unsafe_code)]
+    /// One warp-derivatives-fit-update pass at pyramid level `l`.
     fn level_pass(&mut self, l: usize, zero_flow: bool) -> Result<()> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if self.simd && std::is_x86_feature_detected!("avx2") {
-                // SAFETY: `level_pass_avx2` only requires AVX2, which the CPU has just
-                // been checked to support. It is the same safe code as
-                // `level_pass_generic`, compiled with 256-bit vectors.
-                return unsafe { self.level_pass_avx2(l, zero_flow) };
-            }
-        }
-        self.level_pass_generic(l, zero_flow)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn level_pass_avx2(&mut self, l: usize, zero_flow: bool) -> Result<()> {
-        self.level_pass_generic(l, zero_flow)
-    }
-
-    /// [`Liu::level_pass`] in the baseline instruction set; every stage it calls is
-    /// inlined, so the AVX2 build vectorizes all of them.
-    #[inline(always)]
-    fn level_pass_generic(&mut self, l: usize, zero_flow: bool) -> Result<()> {
         let t = self.params.frames;
         let c = (t / 2) as f32;
         let (w, h) = self.pyr[l][0].size();
         if zero_flow {
             self.bank
-                .apply_images_inline(&self.pyr[l], self.mask, &mut self.deriv)?;
+                .apply_images_into(&self.pyr[l], self.mask, &mut self.deriv)?;
         } else {
             for k in 0..t {
                 let dst = &mut self.warped[k];
@@ -1028,19 +992,11 @@ impl Liu {
                 if k == t / 2 {
                     dst.as_mut_slice().copy_from_slice(src.as_slice());
                 } else {
-                    warp_rows_into(
-                        src,
-                        &self.u,
-                        &self.v,
-                        k as f32 - c,
-                        dst,
-                        &mut self.scratch,
-                        &mut self.warp_idx,
-                    );
+                    warp_into(src, &self.u, &self.v, k as f32 - c, dst);
                 }
             }
             self.bank
-                .apply_images_inline(&self.warped, self.mask, &mut self.deriv)?;
+                .apply_images_into(&self.warped, self.mask, &mut self.deriv)?;
         }
         self.conf.resize(w, h);
         self.expansion.resize(w, h);
@@ -1082,7 +1038,6 @@ impl Liu {
 
     /// Translation-plus-expansion fit with separable window moments; increments into
     /// `u2`, `v2`.
-    #[inline(always)]
     fn fit_fast(&mut self, w: usize, h: usize) {
         let n = w * h;
         for p in &mut self.prods {
@@ -1292,9 +1247,7 @@ impl Liu {
 }
 
 /// `dst` = `src` warped by `dt` times the flow (`dst(x) = src(x + dt (u, v)(x))`),
-/// bilinear with replicated borders (as [`sample_bilinear`]), pixel by pixel: the
-/// reference of [`warp_rows_into`].
-#[cfg(test)]
+/// bilinear with replicated borders (as [`sample_bilinear`]), row by row.
 fn warp_into(src: &Image<f32>, u: &Image<f32>, v: &Image<f32>, dt: f32, dst: &mut Image<f32>) {
     let (w, h) = src.size();
     let s = src.as_slice();
@@ -1319,67 +1272,6 @@ fn warp_into(src: &Image<f32>, u: &Image<f32>, v: &Image<f32>, dt: f32, dst: &mu
     }
 }
 
-/// [`warp_into`] in three passes per row, the same arithmetic: the sample positions,
-/// their fractions and cell indices (vectorized), the four corner values (gathered),
-/// then the bilinear blend (vectorized). `scratch` and `idx` are resized as needed.
-#[inline(always)]
-fn warp_rows_into(
-    src: &Image<f32>,
-    u: &Image<f32>,
-    v: &Image<f32>,
-    dt: f32,
-    dst: &mut Image<f32>,
-    scratch: &mut Vec<f32>,
-    idx: &mut Vec<u32>,
-) {
-    let (w, h) = src.size();
-    let s = src.as_slice();
-    if w == 0 || h == 0 || s.len() < w * h {
-        return;
-    }
-    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
-    let (x1max, y1max) = (w.saturating_sub(2) as i32, h.saturating_sub(2) as i32);
-    // The next column and row (the last ones themselves on a 1-pixel side).
-    let ox = usize::from(w >= 2);
-    let oy = if h >= 2 { w } else { 0 };
-    scratch.resize(6 * w, 0.0);
-    idx.resize(w, 0);
-    let (fxs, rest) = scratch.split_at_mut(w);
-    let (fys, rest) = rest.split_at_mut(w);
-    let (a, rest) = rest.split_at_mut(w);
-    let (b, rest) = rest.split_at_mut(w);
-    let (c, d) = rest.split_at_mut(w);
-    let idx = &mut idx[..w];
-    let wi = w as i32;
-    for y in 0..h {
-        let (ur, vr) = (&u.row(y)[..w], &v.row(y)[..w]);
-        let yf = y as f32;
-        for x in 0..w {
-            let px = (x as f32 + dt * ur[x]).clamp(0.0, xmax);
-            let py = (yf + dt * vr[x]).clamp(0.0, ymax);
-            let x0 = (px as i32).min(x1max);
-            let y0 = (py as i32).min(y1max);
-            fxs[x] = px - x0 as f32;
-            fys[x] = py - y0 as f32;
-            idx[x] = (y0 * wi + x0) as u32;
-        }
-        for x in 0..w {
-            let i = idx[x] as usize;
-            a[x] = s[i];
-            b[x] = s[i + ox];
-            c[x] = s[i + oy];
-            d[x] = s[i + oy + ox];
-        }
-        let out = &mut dst.row_mut(y)[..w];
-        for x in 0..w {
-            let (fx, fy) = (fxs[x], fys[x]);
-            let top = a[x] + fx * (b[x] - a[x]);
-            let bottom = c[x] + fx * (d[x] - c[x]);
-            out[x] = top + fy * (bottom - top);
-        }
-    }
-}
-
 /// Median of three.
 #[inline(always)]
 fn med3(a: f32, b: f32, c: f32) -> f32 {
@@ -1390,7 +1282,6 @@ fn med3(a: f32, b: f32, c: f32) -> f32 {
 /// [`median_into`] with radius 1, by the column-sort network (sort each column of three,
 /// then the median is the median of the largest low, the median middle and the smallest
 /// high), branch-free over contiguous rows. `scratch` is resized as needed.
-#[inline(always)]
 pub(crate) fn median3_into(src: &Image<f32>, dst: &mut Image<f32>, scratch: &mut Vec<f32>) {
     let (w, h) = src.size();
     dst.resize(w, h);
@@ -1535,7 +1426,6 @@ impl GridFill {
 
     /// Blends `u`, `v` (the size of the prepared guide) with their confidence-weighted,
     /// edge-aware neighbourhood average, `rounds` times.
-    #[inline(always)]
     fn apply(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
         let (w, h) = u.size();
         let n = w * h;
@@ -1660,7 +1550,6 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
 /// is left as scratch). Each axis is one contiguous pass over the whole grid: the grid's margin cells
 /// (first and last along every axis) are zero before the pass along their axis, so the
 /// wrap-around between rows and planes adds nothing.
-#[inline(always)]
 fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
     let len = gw * gh * gz * lanes;
     let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
@@ -1670,7 +1559,6 @@ fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize;
 }
 
 /// `dst[i] = src[i] / 2 + (src[i - s] + src[i + s]) / 4`, zero outside.
-#[inline(always)]
 fn axis_pass(src: &[f32], dst: &mut [f32], s: usize) {
     let n = src.len();
     if n <= 2 * s {
@@ -1799,57 +1687,6 @@ mod tests {
                         "order {order}: {p} vs {q}"
                     );
                 }
-            }
-        }
-    }
-
-    #[test]
-    fn simd_build_matches_the_baseline_build() {
-        let seq = SyntheticSequence::new(
-            Texture::standard(12),
-            Affine2::similarity_about(1.01, 0.01, 1.3, -0.8, 20.0, 16.0),
-            45,
-            38,
-        );
-        let f = frames(&seq, 5);
-        let views: Vec<_> = f.iter().map(|f| f.view()).collect();
-        for params in [
-            LiuParams::default(),
-            LiuParams {
-                order: 3,
-                support: 5,
-                fill_scale: 0.0,
-                ..LiuParams::default()
-            },
-        ] {
-            let mut flows = [Flow::new(0, 0), Flow::new(0, 0)];
-            for (simd, flow) in [true, false].into_iter().zip(&mut flows) {
-                let mut liu = Liu::new(params.clone()).unwrap();
-                liu.use_simd(simd);
-                liu.compute_into(&views, 2, flow).unwrap();
-            }
-            for (p, q) in flows[0].u.pixels().zip(flows[1].u.pixels()) {
-                assert!((p - q).abs() <= 1e-5 * (1.0 + q.abs()), "{p} vs {q}");
-            }
-            for (p, q) in flows[0].v.pixels().zip(flows[1].v.pixels()) {
-                assert!((p - q).abs() <= 1e-5 * (1.0 + q.abs()), "{p} vs {q}");
-            }
-        }
-    }
-
-    #[test]
-    fn row_warp_matches_the_reference() {
-        let mut rng = crate::synthetic::SplitMix64::new(5);
-        for (w, h) in [(1, 1), (1, 4), (5, 1), (9, 7), (40, 23)] {
-            let src = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 255.0) as f32);
-            let u = Image::from_fn(w, h, |_, _| rng.uniform(-4.0, 4.0) as f32);
-            let v = Image::from_fn(w, h, |_, _| rng.uniform(-4.0, 4.0) as f32);
-            for dt in [-2.0, -1.0, 1.0, 2.0] {
-                let (mut a, mut b) = (Image::new(w, h), Image::new(w, h));
-                warp_into(&src, &u, &v, dt, &mut a);
-                let (mut scratch, mut idx) = (Vec::new(), Vec::new());
-                warp_rows_into(&src, &u, &v, dt, &mut b, &mut scratch, &mut idx);
-                assert_eq!(a, b, "{w}x{h} dt {dt}");
             }
         }
     }
