@@ -4,7 +4,8 @@
 //! The long runs of issue 8 are ignored by default; run them with
 //! `cargo test -p rcs-apps --release --test sim_closed_loop -- --ignored --nocapture`
 //! (`RCS_SIM_OUT=DIR` writes each run's `*-path.png` and `*-hazard.png`). They print the
-//! figures and assert the issue's targets (0 collisions, distance >= 50% of nominal).
+//! figures and assert the issue's targets (0 collisions, forward distance >= 50% of
+//! nominal: backing up is not counted as progress; the total, both ways, is printed too).
 //! `RCS_SIM_TRACE=1` prints the last seconds before the first collision; `RCS_SIM_DIAG=1`
 //! prints how far the footprint could truly have gone on at each stop (ground truth for
 //! judging false alarms: the behaviour never sees it), and the time and distance (forward,
@@ -172,12 +173,14 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
         png::write_png(&hazard, &dir.join(format!("{name}-hazard.png"))).unwrap();
     }
     println!(
-        "{name}: {:.1} min, {} collisions (first at {:?} s), distance {:.0}% of nominal, \
-         {:.0}x real time, stops {}, recoveries {}, saccades {}",
+        "{name}: {:.1} min, {} collisions (first at {:?} s), forward {:.1}% of nominal \
+         (total {:.1}%, backward {:.1} m), {:.0}x real time, stops {}, recoveries {}, saccades {}",
         s.indoor.sim_time_s / 60.0,
         s.indoor.collisions,
         s.indoor.collision_events.first().map(|e| e.time_s),
+        100.0 * s.indoor.forward_distance_m / nominal(s.indoor.sim_time_s),
         100.0 * s.indoor.distance_m / nominal(s.indoor.sim_time_s),
+        s.indoor.backward_distance_m,
         s.indoor.sim_time_s / wall_s,
         s.indoor.stops,
         s.indoor.recoveries,
@@ -221,7 +224,7 @@ fn a_short_gauntlet_run_drives_on_vision_and_is_reproducible() {
     let a = run(world.clone(), 10.0, "gauntlet-10s");
     assert!(a.indoor.divergence_updates > 20, "{a:?}");
     // From rest: the speed ramp (speed_ramp_m_s2) takes the first seconds.
-    assert!(a.indoor.distance_m > 0.4 * nominal(10.0), "{a:?}");
+    assert!(a.indoor.forward_distance_m > 0.4 * nominal(10.0), "{a:?}");
     assert_eq!(a.indoor.collisions, 0, "{a:?}");
     assert_eq!(a, run(world, 10.0, "gauntlet-10s"));
 }
@@ -235,7 +238,11 @@ fn gauntlet_26_minutes() {
         "gauntlet-26min",
     );
     assert_eq!(s.indoor.collisions, 0, "{s:?}");
-    assert!(s.indoor.distance_m >= 0.5 * nominal(26.0 * 60.0), "{s:?}");
+    // Forward distance: backing up is not progress.
+    assert!(
+        s.indoor.forward_distance_m >= 0.5 * nominal(26.0 * 60.0),
+        "{s:?}"
+    );
 }
 
 #[test]
@@ -250,13 +257,13 @@ fn random_rooms_10_seeds_60_minutes() {
         })
         .unwrap();
         let s = run(world, 3600.0, &format!("random-{seed}"));
-        if s.indoor.collisions > 0 || s.indoor.distance_m < 0.5 * nominal(3600.0) {
-            failures.push((seed, s.indoor.collisions, s.indoor.distance_m));
+        if s.indoor.collisions > 0 || s.indoor.forward_distance_m < 0.5 * nominal(3600.0) {
+            failures.push((seed, s.indoor.collisions, s.indoor.forward_distance_m));
         }
     }
     assert!(
         failures.is_empty(),
-        "seed, collisions, distance: {failures:?}"
+        "seed, collisions, forward distance: {failures:?}"
     );
 }
 

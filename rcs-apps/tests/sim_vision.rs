@@ -46,3 +46,30 @@ fn an_approached_wall_diverges_and_a_receding_one_converges() {
     let mean: f32 = recede.iter().sum::<f32>() / recede.len() as f32;
     assert!(mean < 0.0, "receding mean {mean}");
 }
+
+/// The split fit reads a uniform expansion like the full fit, and ignores an occlusion
+/// edge (a step in u) that the full fit reads as a divergence spike.
+#[test]
+fn the_split_fit_ignores_occlusion_edges() {
+    use rcs_apps::indoor::band_divergence_fit_into;
+    use rcs_vision::Flow;
+    let (mut div, mut valid) = (Image::new(0, 0), Image::new(0, 0));
+    // Uniform expansion about column 20: u = 0.02 (x - 20), so 2 du/dx = 0.04.
+    let expansion = Flow::from_fn(40, 12, |x, _| (0.02 * (x as f32 - 20.0), 0.0));
+    for split in [false, true] {
+        band_divergence_fit_into(&expansion, 2, 5, true, split, &mut div, &mut valid);
+        for x in 0..40 {
+            assert_eq!(valid.get(x, 0), 1);
+            assert!((div.get(x, 0) - 0.04).abs() < 1e-5, "split {split} x {x}");
+        }
+    }
+    // A near obstacle (u = -0.6) left of column 20 against a far background (u = -0.1).
+    let edge = Flow::from_fn(40, 12, |x, _| (if x < 20 { -0.6 } else { -0.1 }, 0.0));
+    band_divergence_fit_into(&edge, 2, 5, true, false, &mut div, &mut valid);
+    let full = (15..25).map(|x| div.get(x, 0)).fold(0.0f32, f32::max);
+    assert!(full > 0.1, "the full fit sees a spike: {full}");
+    band_divergence_fit_into(&edge, 2, 5, true, true, &mut div, &mut valid);
+    for x in 0..40 {
+        assert!(div.get(x, 0).abs() < 1e-5, "x {x}: {}", div.get(x, 0));
+    }
+}

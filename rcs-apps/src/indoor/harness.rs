@@ -336,6 +336,8 @@ impl<S: DivergenceSource> ClosedLoop<S> {
                 collisions: self.robot.collisions.count(),
                 collision_events: self.robot.collisions.events().to_vec(),
                 distance_m: distance,
+                forward_distance_m: self.robot.forward_distance_m(),
+                backward_distance_m: self.robot.backward_distance_m(),
                 min_clearance_m: self.robot.collisions.min_clearance(),
                 mean_speed_m_s: mean_speed(distance, self.time_s),
                 stops: self.avoider.stops(),

@@ -19,5 +19,7 @@ pub mod harness;
 pub mod vision;
 
 pub use harness::{ClosedLoop, DivergenceSource, HarnessParams, RunSummary};
-pub use vision::{CamusDivergence, VisionParams, band_divergence_into, half_height_into};
+pub use vision::{
+    CamusDivergence, VisionParams, band_divergence_fit_into, band_divergence_into, half_height_into,
+};
 pub mod nodes;

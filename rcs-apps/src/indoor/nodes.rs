@@ -102,8 +102,10 @@ pub struct HazardSnapshot {
 pub struct PlantStats {
     /// Simulated time, s.
     pub time_s: f64,
-    /// Distance driven, m.
+    /// Distance driven, m (forward and backward alike).
     pub distance_m: f64,
+    /// Distance driven forwards, m.
+    pub forward_distance_m: f64,
     /// Collision events.
     pub collisions: usize,
     /// When and where each collision began.
@@ -263,6 +265,7 @@ impl Plant {
             let fill = |s: &mut PlantStats| {
                 s.time_s = robot.time_s();
                 s.distance_m = robot.distance_m();
+                s.forward_distance_m = robot.forward_distance_m();
                 s.collisions = robot.collisions.count();
                 s.collision_events.clear();
                 s.collision_events
@@ -719,8 +722,13 @@ pub struct IndoorSummary {
     pub collisions: usize,
     /// When and where each collision began.
     pub collision_events: Vec<CollisionEvent>,
-    /// Distance driven, m.
+    /// Distance driven, m: forward and backward alike (backing up counts here).
     pub distance_m: f64,
+    /// Distance driven forwards, m (the figure the "50% of nominal" rule is
+    /// judged on: backing up away from an obstacle is not progress).
+    pub forward_distance_m: f64,
+    /// Distance driven backwards, m.
+    pub backward_distance_m: f64,
     /// Smallest footprint clearance, m.
     pub min_clearance_m: f64,
     /// Distance over time, m/s.
@@ -841,6 +849,8 @@ impl IndoorRecorder {
             collisions: stats.collisions,
             collision_events: stats.collision_events,
             distance_m: stats.distance_m,
+            forward_distance_m: stats.forward_distance_m,
+            backward_distance_m: stats.distance_m - stats.forward_distance_m,
             min_clearance_m: stats.min_clearance_m,
             mean_speed_m_s: mean_speed(stats.distance_m, stats.time_s),
             stops: b.stops,

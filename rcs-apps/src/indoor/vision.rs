@@ -39,6 +39,9 @@ pub struct VisionParams {
     /// Use `2 du/dx` (horizontal expansion only, blind to the floor's vertical expansion)
     /// instead of `du/dx + dv/dy`.
     pub horizontal_only: bool,
+    /// Fit the slope of u on the half window that fits better (see
+    /// [`band_divergence_fit_into`]): no false divergence at occlusion edges.
+    pub split_fit: bool,
 }
 
 impl Default for VisionParams {
@@ -54,11 +57,12 @@ impl Default for VisionParams {
             band_half_rows: 2,
             fit_half_columns: 5,
             horizontal_only: true,
+            split_fit: false,
         }
     }
 }
 
-const VISION_KEYS: &str = "frame_hz, every_frames, half_height, temporal_depth, patch_size, median_radius, median_frames, band_half_rows, fit_half_columns, horizontal_only";
+const VISION_KEYS: &str = "frame_hz, every_frames, half_height, temporal_depth, patch_size, median_radius, median_frames, band_half_rows, fit_half_columns, horizontal_only, split_fit";
 
 impl VisionParams {
     /// Checks ranges (Camus and the median check their own on construction).
@@ -97,6 +101,7 @@ impl VisionParams {
             "band_half_rows" => self.band_half_rows = parse_value(key, value)?,
             "fit_half_columns" => self.fit_half_columns = parse_value(key, value)?,
             "horizontal_only" => self.horizontal_only = parse_value(key, value)?,
+            "split_fit" => self.split_fit = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -170,17 +175,101 @@ impl CamusDivergence {
     }
 }
 
+/// Least-squares slope of u over the columns `x0..=x1` (offsets from `x`) and rows
+/// `y0..=y1` of `flow`, from the valid flow only, with the fit's residual sum of squares
+/// per sample; `None` with fewer than 3 samples or no spread in x.
+fn u_slope(
+    flow: &Flow,
+    y0: usize,
+    y1: usize,
+    x: usize,
+    x0: usize,
+    x1: usize,
+) -> Option<(f64, f64)> {
+    // u = a + b (x' - x): sums for the slope b and the residual.
+    let (mut su, mut sx, mut sxx, mut sxu, mut suu, mut n) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for y in y0..=y1 {
+        for xx in x0..=x1 {
+            if flow.valid.get(xx, y) == 0 {
+                continue;
+            }
+            let dx = xx as f64 - x as f64;
+            let u = f64::from(flow.u.get(xx, y));
+            su += u;
+            sx += dx;
+            sxx += dx * dx;
+            sxu += dx * u;
+            suu += u * u;
+            n += 1.0;
+        }
+    }
+    let den = n * sxx - sx * sx;
+    if n < 3.0 || den <= 1e-9 {
+        return None;
+    }
+    let b = (n * sxu - sx * su) / den;
+    // Residual of the fit: S_uu - b S_xu (centred sums).
+    let (cuu, cxu) = (suu - su * su / n, sxu - sx * su / n);
+    Some((b, (cuu - b * cxu).max(0.0) / n))
+}
+
+/// Least-squares slope of v over the rows `y0..=y1` (offsets from `mid`) of column `x`.
+fn v_slope(flow: &Flow, y0: usize, y1: usize, mid: usize, x: usize) -> Option<f64> {
+    let (mut sv, mut sy, mut syy, mut syv, mut m) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for y in y0..=y1 {
+        if flow.valid.get(x, y) == 0 {
+            continue;
+        }
+        let dy = y as f64 - mid as f64;
+        let v = f64::from(flow.v.get(x, y));
+        sv += v;
+        sy += dy;
+        syy += dy * dy;
+        syv += dy * v;
+        m += 1.0;
+    }
+    let den = m * syy - sy * sy;
+    (m >= 3.0 && den > 1e-9).then(|| (m * syv - sy * sv) / den)
+}
+
 /// The divergence of the middle band of `flow`, one value per column (`div` and `valid`
 /// resized to `width x 1`): per column, least-squares slopes of u over the columns within
 /// `half_columns` and of v over the rows within `half_rows` of the middle, from the valid
 /// flow only; `2 du/dx` when `horizontal_only`. A wide baseline is what makes divergence
 /// measurable from quantized flow: Camus's velocities come in steps of `1/k` pixel per
 /// frame, and a two-pixel central difference of them is mostly quantization noise.
+///
+/// With `split`, the slope of u comes from the half window (columns `x - half_columns
+/// ..= x` or `x ..= x + half_columns`) that fits a line better: an occlusion edge (a near
+/// obstacle's side against the far background) is a step in u, which a window across it
+/// reads as a steep slope, a false divergence spike beside every obstacle; one of the two
+/// half windows lies on one side of the edge.
 pub fn band_divergence_into(
     flow: &Flow,
     half_rows: usize,
     half_columns: usize,
     horizontal_only: bool,
+    div: &mut Image<f32>,
+    valid: &mut Image<u8>,
+) {
+    band_divergence_fit_into(
+        flow,
+        half_rows,
+        half_columns,
+        horizontal_only,
+        false,
+        div,
+        valid,
+    );
+}
+
+/// [`band_divergence_into`] with the choice of the split fit (`split`, see there).
+pub fn band_divergence_fit_into(
+    flow: &Flow,
+    half_rows: usize,
+    half_columns: usize,
+    horizontal_only: bool,
+    split: bool,
     div: &mut Image<f32>,
     valid: &mut Image<u8>,
 ) {
@@ -197,49 +286,26 @@ pub fn band_divergence_into(
             x.saturating_sub(half_columns),
             (x + half_columns).min(w - 1),
         );
-        // u = a + b (x' - x): accumulate sums for the slope b; v likewise over rows.
-        let (mut su, mut sx, mut sxx, mut sxu, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        let (mut sv, mut sy, mut syy, mut syv, mut m) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-        for y in y0..=y1 {
-            for xx in x0..=x1 {
-                if flow.valid.get(xx, y) == 0 {
-                    continue;
-                }
-                let dx = xx as f64 - x as f64;
-                let u = f64::from(flow.u.get(xx, y));
-                su += u;
-                sx += dx;
-                sxx += dx * dx;
-                sxu += dx * u;
-                n += 1.0;
-                if xx == x {
-                    let dy = y as f64 - mid as f64;
-                    let v = f64::from(flow.v.get(xx, y));
-                    sv += v;
-                    sy += dy;
-                    syy += dy * dy;
-                    syv += dy * v;
-                    m += 1.0;
-                }
+        let fit = if split {
+            match (
+                u_slope(flow, y0, y1, x, x0, x),
+                u_slope(flow, y0, y1, x, x, x1),
+            ) {
+                (Some(l), Some(r)) => Some(if l.1 <= r.1 { l } else { r }),
+                (l, r) => l.or(r),
             }
-        }
-        let du_dx_den = n * sxx - sx * sx;
-        if n < 3.0 || du_dx_den <= 1e-9 {
+        } else {
+            u_slope(flow, y0, y1, x, x0, x1)
+        };
+        let Some((du_dx, _)) = fit else {
             div.set(x, 0, 0.0);
             valid.set(x, 0, 0);
             continue;
-        }
-        let du_dx = (n * sxu - sx * su) / du_dx_den;
+        };
         let d = if horizontal_only {
             2.0 * du_dx
         } else {
-            let den = m * syy - sy * sy;
-            let dv_dy = if m >= 3.0 && den > 1e-9 {
-                (m * syv - sy * sv) / den
-            } else {
-                du_dx
-            };
-            du_dx + dv_dy
+            du_dx + v_slope(flow, y0, y1, mid, x).unwrap_or(du_dx)
         };
         div.set(x, 0, d as f32);
         valid.set(x, 0, 1);
@@ -273,11 +339,12 @@ impl DivergenceSource for CamusDivergence {
         if !ready || !self.frames.is_multiple_of(self.params.every_frames as u64) {
             return Ok(false);
         }
-        band_divergence_into(
+        band_divergence_fit_into(
             &self.flow,
             self.params.band_half_rows,
             self.params.fit_half_columns,
             self.params.horizontal_only,
+            self.params.split_fit,
             &mut self.div,
             &mut self.valid,
         );

@@ -59,6 +59,7 @@ pub struct Robot {
     twist: Twist,
     serial: u64,
     distance: f64,
+    backward: f64,
     time: f64,
 }
 
@@ -75,6 +76,7 @@ impl Robot {
             twist: Twist::default(),
             serial: 0,
             distance: 0.0,
+            backward: 0.0,
             time: 0.0,
         })
     }
@@ -125,7 +127,11 @@ impl Robot {
         // obstacle is one collision, not many.
         let still = self.collisions.in_contact() && clearance < CONTACT_RELEASE_M;
         self.collisions.contact(still, next.position(), self.time);
-        self.distance += (next.position() - self.pose.position()).norm();
+        let step = (next.position() - self.pose.position()).norm();
+        self.distance += step;
+        if v < 0.0 {
+            self.backward += step;
+        }
         self.pose = next;
         self.twist = Twist::new(v, w);
         true
@@ -148,9 +154,19 @@ impl Robot {
         self.base.status().mode == BaseMode::WatchdogStop
     }
 
-    /// Distance driven, metres.
+    /// Distance driven, metres: forward and backward alike.
     pub fn distance_m(&self) -> f64 {
         self.distance
+    }
+
+    /// Distance driven forwards (steps with a non-negative forward speed), metres.
+    pub fn forward_distance_m(&self) -> f64 {
+        self.distance - self.backward
+    }
+
+    /// Distance driven backwards (steps with a negative forward speed), metres.
+    pub fn backward_distance_m(&self) -> f64 {
+        self.backward
     }
 
     /// Time simulated, seconds.
