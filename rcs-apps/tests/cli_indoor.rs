@@ -50,6 +50,14 @@ fn json_keys_out_files_and_determinism() {
     let sa = std::fs::read_to_string(a.join("summary.json")).unwrap();
     let sb = std::fs::read_to_string(b.join("summary.json")).unwrap();
     assert_eq!(sa, sb);
+    // summary.json tells forward from backward distance; together they are the total.
+    let s: serde_json::Value = serde_json::from_str(&sa).unwrap();
+    let (f, b, d) = (
+        s["forward_distance_m"].as_f64().unwrap(),
+        s["backward_distance_m"].as_f64().unwrap(),
+        s["distance_m"].as_f64().unwrap(),
+    );
+    assert!(f > 0.0 && b >= 0.0 && (f + b - d).abs() < 1e-9, "{s}");
 }
 
 #[test]

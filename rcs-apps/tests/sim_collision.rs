@@ -191,3 +191,18 @@ fn the_base_is_rcs_motions_with_its_limits_and_watchdog() {
     };
     assert!(Robot::new(bad, Pose2::new(0.0, 0.0, 0.0), 0.2).is_err());
 }
+
+#[test]
+fn backing_up_is_counted_apart_from_forward_distance() {
+    let w = world_with(&[]);
+    let mut robot = Robot::new(default_base_params(), Pose2::new(0.0, 2.0, 0.0), 0.2).unwrap();
+    drive(&mut robot, &w, Twist::new(0.2, 0.0), 200, 0.01);
+    let forward = robot.forward_distance_m();
+    assert!(forward > 0.2 && robot.backward_distance_m() == 0.0);
+    drive(&mut robot, &w, Twist::new(-0.1, 0.0), 300, 0.01);
+    assert!(robot.backward_distance_m() > 0.1, "{robot:?}");
+    // Slowing down from forward speed still counts as forward.
+    assert!(robot.forward_distance_m() >= forward);
+    let total = robot.forward_distance_m() + robot.backward_distance_m();
+    assert!((robot.distance_m() - total).abs() < 1e-12);
+}

@@ -40,7 +40,10 @@ pub struct VisionParams {
     /// instead of `du/dx + dv/dy`.
     pub horizontal_only: bool,
     /// Fit the slope of u on the half window that fits better (see
-    /// [`band_divergence_fit_into`]): no false divergence at occlusion edges.
+    /// [`band_divergence_fit_into`]): no false divergence at occlusion edges. Off by
+    /// default: it gains forward distance (gauntlet 17.9% -> 24.3% of nominal), but the
+    /// edge spikes it removes also warned of obstacles close beside the path, and it
+    /// collided where the defaults did not (gauntlet, random seeds 2, 5 and 11).
     pub split_fit: bool,
 }
 
@@ -229,7 +232,11 @@ fn v_slope(flow: &Flow, y0: usize, y1: usize, mid: usize, x: usize) -> Option<f6
         m += 1.0;
     }
     let den = m * syy - sy * sy;
-    (m >= 3.0 && den > 1e-9).then(|| (m * syv - sy * sv) / den)
+    if m >= 3.0 && den > 1e-9 {
+        Some((m * syv - sy * sv) / den)
+    } else {
+        None
+    }
 }
 
 /// The divergence of the middle band of `flow`, one value per column (`div` and `valid`
