@@ -33,9 +33,10 @@
 //! displacement falls short of or beyond `d`, and the one-sided V with a zero floor
 //! through the two nearest samples says how far (the SAD of a patch grows more slowly
 //! than linearly at larger displacements, so the nearest samples are the reliable ones).
-//! The velocity is `(d + delta) / k`.
+//! The velocity is `(d + delta) / k` (times the subsampling factor), computed as one
+//! rounded division of exact integers: the fits are kept as numerator and denominator.
 //!
-//! The confidence is `(mean - best) / mean` of the SADs of the search grid at the winning
+//! The confidence is `(mean - best) / mean` (computed as `(sum - n best) / sum`) of the SADs of the search grid at the winning
 //! delay (0: flat, ambiguous; 1: a sharp, perfect match). A pixel whose best mean absolute
 //! difference exceeds `max_mean_abs_diff` or whose confidence is below `min_confidence`
 //! is marked invalid, not guessed. Near the border, patches use replicated edge pixels.
@@ -603,9 +604,10 @@ impl GridFit {
         }
     }
 
-    /// `(dx, dy, confidence)` from the grid SADs `g` (row-major, dy outer).
+    /// `(dx, dy, confidence)` from the grid SADs `g` (row-major, dy outer), each
+    /// displacement as `(numerator, denominator)` (see [`GridFit::axis`]).
     #[inline]
-    fn displacement(&self, g: &[f32]) -> (f32, f32, f32) {
+    fn displacement(&self, g: &[f32]) -> ((f32, f32), (f32, f32), f32) {
         let (side, n) = (self.side, self.n);
         let g = &g[..n];
         let mut fx = [f32::INFINITY; 2 * MAX_SEARCH_RADIUS + 1];
@@ -618,18 +620,21 @@ impl GridFit {
             sum += s;
         }
         let best = fx[..side].iter().copied().fold(f32::INFINITY, f32::min);
-        let mean = sum / n as f32;
-        let conf = if mean > 0.0 {
-            ((mean - best) / mean).clamp(0.0, 1.0)
+        // `(mean - best) / mean` with the mean's division folded in (exact integers).
+        let conf = if sum > 0.0 {
+            (sum - n as f32 * best) / sum
         } else {
             0.0
         };
         (self.axis(&fx[..side]), self.axis(&fy[..side]), conf)
     }
 
-    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`.
+    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`, as a
+    /// numerator and a positive denominator: `d + delta == num / den` exactly, with
+    /// `delta` the fit's offset clamped to -0.5..=0.5. The velocity is then one rounded
+    /// division, `num * scale / (den * k)` (all exact integers or halves in f32).
     #[inline]
-    fn axis(&self, f: &[f32]) -> f32 {
+    fn axis(&self, f: &[f32]) -> (f32, f32) {
         let r = self.r;
         let mut w = 0;
         for (i, &v) in f.iter().enumerate() {
@@ -639,39 +644,44 @@ impl GridFit {
         }
         let d = w as f32 - r as f32;
         let s0 = f[w];
-        if w > 0 && w < 2 * r {
-            return d + v_fit(f[w - 1], s0, f[w + 1]);
-        }
-        // On the edge: `dir` points outwards, `inner` is the neighbour inside.
-        let (dir, inner, far) = if w == 0 {
-            (-1.0, f[1], f[2])
+        // `delta = num / den`, `den > 0`.
+        let (num, den) = if w > 0 && w < 2 * r {
+            v_fit(f[w - 1], s0, f[w + 1])
         } else {
-            (1.0, f[w - 1], f[w - 2])
+            // On the edge: `dir` points outwards, `inner` is the neighbour inside.
+            let (dir, inner, far) = if w == 0 {
+                (-1.0, f[1], f[2])
+            } else {
+                (1.0, f[w - 1], f[w - 2])
+            };
+            if s0 <= 0.0 || inner <= s0 {
+                (0.0, 1.0)
+            } else {
+                // V through (far, inner, s0) at outward positions -1, 0, 1 from the
+                // inner sample.
+                let slope = far - inner;
+                if slope > 0.0 && inner - s0 >= slope {
+                    (dir * s0, inner - s0)
+                } else {
+                    (-dir * s0, inner + s0)
+                }
+            }
         };
-        if s0 <= 0.0 || inner <= s0 {
-            return d;
-        }
-        // V through (far, inner, s0) at outward positions -1, 0, 1 from the inner sample.
-        let slope = far - inner;
-        let beyond = slope > 0.0 && inner - s0 >= slope;
-        let res = if beyond {
-            s0 / (inner - s0)
-        } else {
-            -s0 / (inner + s0)
-        };
-        d + dir * res.clamp(-0.5, 0.5)
+        let half = 0.5 * den;
+        (d * den + num.clamp(-half, half), den)
     }
 }
 
 /// Equiangular (V) fit of three equally spaced samples with the middle one smallest:
-/// the offset of the minimum from the middle sample, in -0.5..=0.5 (0 for an exact match).
+/// the offset of the minimum from the middle sample as `(numerator, denominator)`
+/// (before clamping to -0.5..=0.5; `(0, 1)` for an exact match or a flat profile).
 #[cfg(test)]
-fn v_fit(minus: f32, mid: f32, plus: f32) -> f32 {
+fn v_fit(minus: f32, mid: f32, plus: f32) -> (f32, f32) {
     let denom = 2.0 * (minus.max(plus) - mid);
     if mid > 0.0 && denom > 0.0 {
-        ((minus - plus) / denom).clamp(-0.5, 0.5)
+        (minus - plus, denom)
     } else {
-        0.0
+        (0.0, 1.0)
     }
 }
 
@@ -844,7 +854,7 @@ mod tests {
                         let g: Vec<f32> = (0..n)
                             .map(|oi| f32::from(win.grid[oi * STRIP_WIDTH + j]))
                             .collect();
-                        let (dx, dy, c) = fit.displacement(&g);
+                        let ((nx, qx), (ny, qy), c) = fit.displacement(&g);
                         let b = g.iter().copied().fold(f32::INFINITY, f32::min);
                         let ok = !(b > lim.max_sad || c < lim.min_conf);
                         let k = f32::from(win.delay[j]);
@@ -853,7 +863,7 @@ mod tests {
                         if ok {
                             assert_eq!(
                                 (u[j], v[j]),
-                                (dx / k * 2.0, dy / k * 2.0),
+                                (nx * 2.0 / (qx * k), ny * 2.0 / (qy * k)),
                                 "r {r} column {j}: {g:?}"
                             );
                         } else {
@@ -876,6 +886,9 @@ mod tests {
             (64, 4),
             (65, 7),
             (130, 3),
+            // Several rows per band, so the running sums take rows off.
+            (19, 41),
+            (140, 26),
         ];
         for (i, &(w, h)) in sizes.iter().enumerate() {
             compare_kernels(w, h, CamusParams::default(), i as u64);
@@ -891,7 +904,8 @@ mod tests {
                 ..CamusParams::default()
             };
             compare_kernels(37, 6, params.clone(), 100 + i as u64);
-            compare_kernels(1, 4, params, 200 + i as u64);
+            compare_kernels(1, 4, params.clone(), 200 + i as u64);
+            compare_kernels(23, 45, params, 300 + i as u64);
         }
     }
 

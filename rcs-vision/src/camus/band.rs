@@ -1,41 +1,40 @@
-//! The SAD search with bands of rows as the SIMD lanes (x86_64, SSE4.1): the same
-//! integer winners as [`sad::row_generic`](super::sad), with running sums in both
-//! directions and no shuffles.
+//! The SAD search with bands of rows as the SIMD lanes (x86_64, SSE4.1; AVX2 encoding
+//! where the CPU has it): the same integer winners as [`sad::row_generic`](super::sad),
+//! with running sums in both directions and no shuffles.
 //!
 //! The output rows are cut into 8 bands of `b = ceil(h / 8)` rows; lane `l` of every
 //! vector is band `l`, so band row `i` is output row `l * b + i` in lane `l`. Each frame
-//! is stored once more, interleaved: the 8 bytes of (band row `t`, padded column `x`) are
-//! the pixels of padded rows `l * b + t`, one 8-byte load per pixel position and frame.
+//! is stored once more as *pairs*: the 16 bytes of (band row `t`, padded column `x`) are,
+//! per lane, the pixel of the row entering a patch column at band row `t` and the one
+//! leaving it (`p` rows above). One 16-byte load, one u8 absolute difference and one
+//! `pmaddubsw` by `(1, -1)` give the change of the vertical patch sum of 8 lanes.
 //! With the lanes across rows, both box-sum directions become plain running sums:
-//! - vertical: per map and column, the sum over the patch rows (`V`), updated per band
-//!   row by adding the entering row's `|cur - prev|` and taking off the leaving row's;
-//! - horizontal: per map, the patch sum `H` moving along the row, one column sum added
-//!   and one taken off per step.
+//! - vertical: per map and column, the sum over the patch rows (`V`, in memory),
+//!   updated per band row by the entering row's `|cur - prev|` minus the leaving row's
+//!   (the first `p` rows only add, multiplier `(1, 0)`);
+//! - horizontal: per map, the patch sum `H` moving along the row (in registers), one
+//!   column sum added and one taken off per step.
 //!
-//! Per output column, the minimum over each delay's grid and the running best delay
-//! stay in registers; the grid of the winner is picked from the patch sums at the end of
-//! the column. The winners go to a buffer indexed `x * 8 + lane`, the sub-pixel fit runs
-//! on it unchanged, and the flow is scattered back to the output rows.
+//! The loop runs per band row, then per delay (the grid's `H` stay in registers), then
+//! along the row; the running best SAD, delay and grid of each output column are kept in
+//! memory across the delays and updated by blends (one block per column). The
+//! sub-pixel fit runs on these blocks with 128-bit selects (the same values as
+//! `estimate.rs`), and the flow is scattered back to the output rows.
 
 #![allow(unsafe_code)]
 
-use std::arch::x86_64::{
-    __m128i, _mm_add_epi16, _mm_blendv_epi8, _mm_cmpeq_epi16, _mm_cvtepu8_epi16, _mm_loadl_epi64,
-    _mm_loadu_si128, _mm_max_epu16, _mm_min_epu16, _mm_movemask_epi8, _mm_set1_epi16,
-    _mm_setzero_si128, _mm_storeu_si128, _mm_sub_epi16, _mm_unpackhi_epi8, _mm_unpackhi_epi16,
-    _mm_unpackhi_epi32, _mm_unpacklo_epi8, _mm_unpacklo_epi16, _mm_unpacklo_epi32, _mm_xor_si128,
-};
+use std::arch::x86_64::*;
 
 use super::MAX_TEMPORAL_DEPTH;
-use super::estimate::{self, Limits, RowOut};
-use super::sad::{Geometry, RowWinner};
+use super::estimate::Limits;
+use super::sad::Geometry;
 use crate::flow::Flow;
 use crate::image::Image;
 
 /// Lanes: bands of rows.
 pub(super) const L: usize = 8;
-/// Most maps: 10 delays times a 5x5 grid.
-const MAX_MAPS: usize = MAX_TEMPORAL_DEPTH * 25;
+/// Bytes per pair position: (entering, leaving) per lane.
+const PL: usize = 2 * L;
 
 /// Whether this CPU runs the band kernel.
 pub(super) fn usable() -> bool {
@@ -68,23 +67,54 @@ fn transpose_8x16(src: &[&[u8]; L], x: usize, out: &mut [u8; 16 * L]) {
     }
 }
 
-/// The interleaved frames and the buffers of the band kernel.
+/// Byte pairs of two interleaved rows: `out[x * 16 + 2 l] = a[x * 8 + l]`,
+/// `out[x * 16 + 2 l + 1] = b[x * 8 + l]`.
+fn zip_rows(a: &[u8], b: &[u8], out: &mut [u8]) {
+    let n = a.len() / L;
+    assert!(b.len() == a.len() && out.len() == 2 * a.len());
+    let whole = n / 2 * 2;
+    // SAFETY: SSE2 is part of x86_64; every access is of 16 bytes at `x * 8` (x < whole,
+    // x even) of `a` and `b` and at `x * 16` and `x * 16 + 16` of `out`, inside the
+    // lengths asserted above.
+    unsafe {
+        for x in (0..whole).step_by(2) {
+            let va = _mm_loadu_si128(a.as_ptr().add(x * L).cast());
+            let vb = _mm_loadu_si128(b.as_ptr().add(x * L).cast());
+            let o = out.as_mut_ptr().add(x * PL);
+            _mm_storeu_si128(o.cast(), _mm_unpacklo_epi8(va, vb));
+            _mm_storeu_si128(o.add(PL).cast(), _mm_unpackhi_epi8(va, vb));
+        }
+    }
+    for x in whole..n {
+        for l in 0..L {
+            out[x * PL + 2 * l] = a[x * L + l];
+            out[x * PL + 2 * l + 1] = b[x * L + l];
+        }
+    }
+}
+
+/// The pair frames and the buffers of the band kernel.
 #[derive(Clone, Debug, Default)]
 pub(super) struct Bands {
     /// Output rows per band.
     b: usize,
-    /// Band rows stored per frame: `b + 2 pad`.
+    /// Padded band rows of a frame: `b + 2 pad`.
     rows: usize,
+    /// Pair rows stored per frame: `b + 2r + p - 1`.
+    prows: usize,
+    patch: usize,
     pw: usize,
     ph: usize,
-    /// Per ring slot, the interleaved frame (`(t * pw + x) * L + lane`).
-    frames: Vec<Vec<u8>>,
-    /// Column sums, per column (the first a zero column) then map, `L` lanes each.
+    /// The interleaved rows of the frame being stored (`(t * pw + x) * L + lane`).
+    plain: Vec<u8>,
+    /// Per ring slot, the pair frame: pair row `q` holds padded band row `q` entering
+    /// and row `q - p` leaving (zero for `q < p`), at `(q * pw + x) * PL + 2 lane`.
+    pairs: Vec<Vec<u8>>,
+    /// Column sums per delay, column and grid offset, `L` lanes each.
     v: Vec<u16>,
-    /// Patch sums per map.
-    h: Vec<u16>,
-    delay: Vec<u16>,
-    grid: Vec<u16>,
+    /// The winners per output column `x`: best SAD so far, delay, then the SADs of
+    /// the grid offsets, `L` lanes each (`(x * (N + 2) + field) * L + lane`).
+    win: Vec<u16>,
     u: Vec<f32>,
     vv: Vec<f32>,
     valid: Vec<u8>,
@@ -104,18 +134,20 @@ impl Bands {
     ) -> Self {
         let b = height.div_ceil(L);
         let rows = b + (ph - height);
+        let prows = b + 2 * geo.r + geo.patch - 1;
         let maps = geo.depth * geo.offsets;
         let n = strip * L;
         Self {
             b,
             rows,
+            prows,
+            patch: geo.patch,
             pw,
             ph,
-            frames: vec![vec![0; rows * pw * L]; slots],
-            v: vec![0; (strip + geo.patch) * maps * L],
-            h: vec![0; maps * L],
-            delay: vec![0; n],
-            grid: vec![0; geo.offsets * n],
+            plain: vec![0; rows * pw * L],
+            pairs: vec![vec![0; prows * pw * PL]; slots],
+            v: vec![0; (strip + geo.patch - 1) * maps * L],
+            win: vec![0; (geo.offsets + 2) * n],
             u: vec![0.0; n],
             vv: vec![0.0; n],
             valid: vec![0; n],
@@ -123,16 +155,16 @@ impl Bands {
         }
     }
 
-    /// Interleaves the padded frame `plain` into slot `slot`.
+    /// Stores the padded frame `plain` as pairs in slot `slot`.
     pub fn store(&mut self, slot: usize, plain: &[u8]) {
         let (b, pw, ph) = (self.b, self.pw, self.ph);
-        let dst = &mut self.frames[slot];
+        let row_len = pw * L;
         for t in 0..self.rows {
             let src: [&[u8]; L] = std::array::from_fn(|l| {
                 let y = (l * b + t).min(ph - 1);
                 &plain[y * pw..(y + 1) * pw]
             });
-            let out = &mut dst[t * pw * L..(t + 1) * pw * L];
+            let out = &mut self.plain[t * row_len..(t + 1) * row_len];
             let vec_cols = pw / 16 * 16;
             for x in (0..vec_cols).step_by(16) {
                 let block: &mut [u8; 16 * L] = (&mut out[x * L..(x + 16) * L])
@@ -143,6 +175,21 @@ impl Bands {
             for (x, px) in out.chunks_exact_mut(L).enumerate().skip(vec_cols) {
                 for (l, p) in px.iter_mut().enumerate() {
                     *p = src[l][x];
+                }
+            }
+        }
+        let dst = &mut self.pairs[slot];
+        let p = self.patch;
+        for q in 0..self.prows {
+            let out = &mut dst[q * row_len * 2..(q + 1) * row_len * 2];
+            let entering = &self.plain[q * row_len..(q + 1) * row_len];
+            if q >= p {
+                let leaving = &self.plain[(q - p) * row_len..(q - p + 1) * row_len];
+                zip_rows(entering, leaving, out);
+            } else {
+                for (o, &e) in out.chunks_exact_mut(2).zip(entering) {
+                    o[0] = e;
+                    o[1] = 0;
                 }
             }
         }
@@ -162,30 +209,26 @@ impl Bands {
         conf: &mut Image<f32>,
     ) {
         assert!(usable());
-        let n = strip * L;
+        let avx2 = std::is_x86_feature_detected!("avx2");
+        let p = g.patch as isize;
         let mut x0 = 0;
         while x0 < w {
             let sw = strip.min(w - x0);
-            for i in 0..self.b {
-                // SAFETY: SSE4.1 is available (asserted above); `row` checks its bounds.
+            for i in 1 - p..self.b as isize {
+                // SAFETY: SSE4.1 (and AVX2 for the AVX2 build) is available (checked
+                // above); `row` and `estimate` check their bounds.
                 unsafe {
-                    match g.offsets {
-                        9 => self.row::<3>(g, ages, i, x0, sw),
-                        _ => self.row::<5>(g, ages, i, x0, sw),
+                    match (g.offsets, avx2) {
+                        (9, true) => self.row_avx2::<3, 9>(g, ages, i, x0, sw, lim),
+                        (9, false) => self.row_sse41::<3, 9>(g, ages, i, x0, sw, lim),
+                        (_, true) => self.row_avx2::<5, 25>(g, ages, i, x0, sw, lim),
+                        (_, false) => self.row_sse41::<5, 25>(g, ages, i, x0, sw, lim),
                     }
                 }
-                let win = RowWinner {
-                    delay: &mut self.delay,
-                    grid: &mut self.grid,
-                    strip: n,
-                };
-                let row = RowOut {
-                    u: &mut self.u,
-                    v: &mut self.vv,
-                    valid: &mut self.valid,
-                    conf: &mut self.conf,
-                };
-                estimate::estimate_row(g.side, &win, sw * L, lim, row);
+                if i < 0 {
+                    continue;
+                }
+                let i = i as usize;
                 for l in 0..L {
                     let y = l * self.b + i;
                     if y >= h {
@@ -210,205 +253,307 @@ impl Bands {
         }
     }
 
-    /// The winners of band row `i`, columns `x0..x0 + sw`, into `delay` and `grid`
-    /// (index `x * L + lane`), updating the column sums (`i == 0` starts them afresh).
+    /// [`Bands::row`] built for SSE4.1.
     ///
     /// # Safety
     /// The CPU must support SSE4.1.
     #[target_feature(enable = "ssse3,sse4.1")]
-    unsafe fn row<const SIDE: usize>(
+    unsafe fn row_sse41<const SIDE: usize, const N: usize>(
         &mut self,
         g: &Geometry,
         ages: &[usize; MAX_TEMPORAL_DEPTH + 1],
-        i: usize,
+        i: isize,
+        x0: usize,
+        sw: usize,
+        lim: Limits,
+    ) {
+        // SAFETY: the caller guarantees SSE4.1.
+        unsafe {
+            self.row::<SIDE, N>(g, ages, i, x0, sw);
+            if i >= 0 {
+                self.estimate::<SIDE, N>(sw, lim);
+            }
+        }
+    }
+
+    /// [`Bands::row`] built for AVX2 (the same 128-bit code, VEX encoded).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    unsafe fn row_avx2<const SIDE: usize, const N: usize>(
+        &mut self,
+        g: &Geometry,
+        ages: &[usize; MAX_TEMPORAL_DEPTH + 1],
+        i: isize,
+        x0: usize,
+        sw: usize,
+        lim: Limits,
+    ) {
+        // SAFETY: the caller guarantees AVX2 (which implies SSE4.1).
+        unsafe {
+            self.row::<SIDE, N>(g, ages, i, x0, sw);
+            if i >= 0 {
+                self.estimate::<SIDE, N>(sw, lim);
+            }
+        }
+    }
+
+    /// Band row `i` (from `1 - p`; rows below 0 only start the column sums) of the
+    /// columns `x0..x0 + sw`: updates the column sums, and for `i >= 0` writes the
+    /// winners into `delay` and `grid` (index `x * L + lane`).
+    ///
+    /// # Safety
+    /// The CPU must support SSE4.1; only called from functions enabling it.
+    #[inline(always)]
+    unsafe fn row<const SIDE: usize, const N: usize>(
+        &mut self,
+        g: &Geometry,
+        ages: &[usize; MAX_TEMPORAL_DEPTH + 1],
+        i: isize,
         x0: usize,
         sw: usize,
     ) {
-        const MAX_ROWS: usize = MAX_TEMPORAL_DEPTH * 5;
-        let n = SIDE * SIDE;
         let (pw, r, p, depth) = (self.pw, g.r, g.patch, g.depth);
-        let maps = depth * n;
         let cols = sw + p - 1;
-        let gstride = self.delay.len();
+        let kstride = cols * N * L;
         // Every pointer formed below is inside these bounds.
-        assert!(n == g.offsets && SIDE == 2 * r + 1 && depth * SIDE <= MAX_ROWS);
-        assert!(maps <= MAX_MAPS && sw * L <= gstride);
-        assert!(self.v.len() >= (cols + 1) * maps * L && self.h.len() >= maps * L);
-        assert!(self.grid.len() >= n * gstride);
-        assert!(i + 2 * r + p - 1 < self.rows && x0 + sw + p - 2 + 2 * r < pw);
+        assert!(N == g.offsets && N == SIDE * SIDE && SIDE == 2 * r + 1);
+        assert!(i >= 1 - p as isize && i < self.b as isize);
+        assert!(self.win.len() >= sw * (N + 2) * L);
+        assert!(self.v.len() >= depth * kstride);
+        // Pair rows `qc - r ..= qc + r`, columns `x0 ..= x0 + cols - 1 + 2r`.
+        let qc = (i + (r + p - 1) as isize) as usize;
+        assert!(qc >= r && qc + r < self.prows && x0 + cols + 2 * r <= pw);
         for &slot in &ages[..=depth] {
-            assert!(self.frames[slot].len() >= self.rows * pw * L);
+            assert!(self.pairs[slot].len() >= self.prows * pw * PL);
         }
-        let cx = x0 + r;
-        let (tin, tout) = if i == 0 {
-            (r, r)
-        } else {
-            (i + r + p - 1, i - 1 + r)
-        };
-        let px = |t: usize, x: usize| (t * pw + x) * L;
-        let cur = self.frames[ages[0]].as_ptr();
-        // Per delay and grid row, the previous frame under column `cx` of the rows
-        // entering and leaving, at the first grid column (`dx = -r`); grid column `j`
-        // is `j * L` bytes before it.
-        let mut pin = [cur; MAX_ROWS];
-        let mut pout = [cur; MAX_ROWS];
-        for (k, &slot) in ages.iter().enumerate().take(depth + 1).skip(1) {
-            let prev = self.frames[slot].as_ptr();
-            for dyi in 0..SIDE {
-                // Row `t - dy`, `dy = dyi - r`.
-                let ti = tin + r - dyi;
-                let to = tout + r - dyi;
-                let at = (k - 1) * SIDE + dyi;
-                // SAFETY: inside the frame (rows and columns bounded above).
-                unsafe {
-                    pin[at] = prev.add(px(ti, cx + r));
-                    pout[at] = prev.add(px(to, cx + r));
+        let first = i == 1 - p as isize;
+        let warm = i < 0;
+        let leave: i8 = if i <= 0 { 0 } else { -1 };
+        let at = |q: usize, x: usize| (q * pw + x) * PL;
+        // SAFETY (of the raw accesses): pair positions inside the rows and columns
+        // checked above; column sums below `depth * kstride`; winners below `sw * L`
+        // per offset.
+        unsafe {
+            let mult = _mm_setr_epi8(
+                1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave,
+            );
+            let ones = _mm_set1_epi16(-1);
+            let ld = |q: *const u16| _mm_loadu_si128(q.cast());
+            let ld8 = |q: *const u8| _mm_loadu_si128(q.cast());
+            let st = |q: *mut u16, v: __m128i| _mm_storeu_si128(q.cast(), v);
+            let cur = self.pairs[ages[0]].as_ptr().add(at(qc, x0 + r));
+            let win = self.win.as_mut_ptr();
+            for (k, &slot) in ages.iter().enumerate().take(depth + 1).skip(1) {
+                let prev = self.pairs[slot].as_ptr();
+                // Per grid row, the pair under window column 0 at `dx = -r`; grid
+                // column `dxi` (`dx = dxi - r`) is `dxi * PL` bytes before it.
+                let prow: [*const u8; SIDE] =
+                    std::array::from_fn(|dyi| prev.add(at(qc + r - dyi, x0 + 2 * r)));
+                let vk = self.v.as_mut_ptr().add((k - 1) * kstride);
+                // The new column sums of window column `c`.
+                let column = |c: usize| -> [__m128i; N] {
+                    let a = ld8(cur.add(c * PL));
+                    let q = vk.add(c * N * L);
+                    std::array::from_fn(|m| {
+                        let (dyi, dxi) = (m / SIDE, m % SIDE);
+                        let b = ld8(prow[dyi].add(c * PL).sub(dxi * PL));
+                        let ad = _mm_sub_epi8(_mm_max_epu8(a, b), _mm_min_epu8(a, b));
+                        let d = _mm_maddubs_epi16(ad, mult);
+                        let vn = if first {
+                            d
+                        } else {
+                            _mm_add_epi16(ld(q.add(m * L)), d)
+                        };
+                        st(q.add(m * L), vn);
+                        vn
+                    })
+                };
+                if warm {
+                    for c in 0..cols {
+                        column(c);
+                    }
+                    continue;
+                }
+                let mut hs = column(0);
+                for c in 1..p - 1 {
+                    let vn = column(c);
+                    for m in 0..N {
+                        hs[m] = _mm_add_epi16(hs[m], vn[m]);
+                    }
+                }
+                let kv = _mm_set1_epi16(k as i16);
+                for j in 0..sw {
+                    let c = j + p - 1;
+                    let vn = column(c);
+                    if j == 0 {
+                        for m in 0..N {
+                            hs[m] = _mm_add_epi16(hs[m], vn[m]);
+                        }
+                    } else {
+                        let q = vk.add((j - 1) * N * L);
+                        for m in 0..N {
+                            hs[m] = _mm_sub_epi16(_mm_add_epi16(hs[m], vn[m]), ld(q.add(m * L)));
+                        }
+                    }
+                    let mut mk = hs[0];
+                    for h in &hs[1..] {
+                        mk = _mm_min_epu16(mk, *h);
+                    }
+                    let best = win.add(j * (N + 2) * L);
+                    let delay = best.add(L);
+                    let grid = best.add(2 * L);
+                    if k == 1 {
+                        st(best, mk);
+                        st(delay, kv);
+                        for (m, &h) in hs.iter().enumerate() {
+                            st(grid.add(m * L), h);
+                        }
+                    } else {
+                        let b = ld(best);
+                        let nb = _mm_min_epu16(mk, b);
+                        // Lanes where this delay is strictly better.
+                        let improved = _mm_xor_si128(_mm_cmpeq_epi16(nb, b), ones);
+                        st(best, nb);
+                        st(delay, _mm_blendv_epi8(ld(delay), kv, improved));
+                        for (m, &h) in hs.iter().enumerate() {
+                            let gq = grid.add(m * L);
+                            st(gq, _mm_blendv_epi8(ld(gq), h, improved));
+                        }
+                    }
                 }
             }
         }
-        let ld8 = |q: *const u8| -> __m128i {
-            // SAFETY: every `q` is a pixel position inside a frame: 8 readable bytes.
-            unsafe { _mm_cvtepu8_epi16(_mm_loadl_epi64(q.cast())) }
-        };
-        let ad = |a: __m128i, b: __m128i| _mm_sub_epi16(_mm_max_epu16(a, b), _mm_min_epu16(a, b));
-        let vb = self.v.as_mut_ptr();
-        let hb = self.h.as_mut_ptr();
-        // Column `c` of the patch window is slot `c + 1` (slot 0 stays zero).
-        let vcol = |c: usize| (c + 1) * maps * L;
-        // SAFETY (of the raw accesses): column slots up to `cols`, maps below `maps`,
-        // frame positions inside the checked rows and columns, grid and delay indices
-        // below `sw * L` per offset.
+    }
+    /// The flow of the `sw` columns of the winners (`u`, `vv`, `valid`, `conf`, index
+    /// `x * L + lane`): [`GridFit`](super::GridFit) with vector selects, 4 lanes of f32
+    /// at a time, the same values as `estimate::estimate_row` (exact integers, one
+    /// rounding per division).
+    ///
+    /// # Safety
+    /// The CPU must support SSE4.1; only called from functions enabling it.
+    #[inline(always)]
+    unsafe fn estimate<const SIDE: usize, const N: usize>(&mut self, sw: usize, lim: Limits) {
+        assert!(N == SIDE * SIDE && self.win.len() >= sw * (N + 2) * L);
+        assert!(self.u.len() >= sw * L && self.vv.len() >= sw * L);
+        assert!(self.conf.len() >= sw * L && self.valid.len() >= sw * L);
+        // SAFETY: all accesses are below the lengths asserted above.
         unsafe {
             let ld = |q: *const u16| _mm_loadu_si128(q.cast());
-            let st = |q: *mut u16, v: __m128i| _mm_storeu_si128(q.cast(), v);
-            if i == 0 {
-                for m in 0..maps {
-                    st(vb.add(m * L), _mm_setzero_si128());
-                }
-                for c in 0..cols {
-                    let col = c * L;
-                    let q = vb.add(vcol(c));
-                    for k in 0..depth {
-                        // The grid's sums as independent chains.
-                        let mut acc = [[_mm_setzero_si128(); SIDE]; SIDE];
-                        for j in 0..p {
-                            let a = ld8(cur.add(px(tin + j, cx) + col));
-                            for (dyi, row) in acc.iter_mut().enumerate() {
-                                let b = pin[k * SIDE + dyi].add(j * pw * L + col);
-                                for (dxi, s) in row.iter_mut().enumerate() {
-                                    *s = _mm_add_epi16(*s, ad(a, ld8(b.sub(dxi * L))));
-                                }
-                            }
-                        }
-                        for (dyi, row) in acc.iter().enumerate() {
-                            for (dxi, &s) in row.iter().enumerate() {
-                                st(q.add(((k * SIDE + dyi) * SIDE + dxi) * L), s);
-                            }
-                        }
-                    }
-                }
-            }
-            let cin = cur.add(px(tin, cx));
-            let cout = cur.add(px(tout, cx));
-            let update = |c: usize| {
-                let col = c * L;
-                let (ci, co) = (ld8(cin.add(col)), ld8(cout.add(col)));
-                let q = vb.add(vcol(c));
-                for kd in 0..depth * SIDE {
-                    let (bi, bo) = (pin[kd].add(col), pout[kd].add(col));
-                    for dxi in 0..SIDE {
-                        let d = _mm_sub_epi16(
-                            ad(ci, ld8(bi.sub(dxi * L))),
-                            ad(co, ld8(bo.sub(dxi * L))),
-                        );
-                        let at = q.add((kd * SIDE + dxi) * L);
-                        st(at, _mm_add_epi16(ld(at), d));
-                    }
-                }
-            };
-            // The first `p - 1` columns, and the patch sums over them.
-            for m in 0..maps {
-                st(hb.add(m * L), _mm_setzero_si128());
-            }
-            for c in 0..p - 1 {
-                if i > 0 {
-                    update(c);
-                }
-                let q = vb.add(vcol(c));
-                for m in 0..maps {
-                    let at = hb.add(m * L);
-                    st(at, _mm_add_epi16(ld(at), ld(q.add(m * L))));
-                }
-            }
-            let ones = _mm_set1_epi16(-1);
-            let delay_out = self.delay.as_mut_ptr();
-            let grid_out = self.grid.as_mut_ptr();
+            let n = _mm_set1_ps(N as f32);
+            let zero = _mm_setzero_ps();
+            let max_sad = _mm_set1_ps(lim.max_sad);
+            let min_conf = _mm_set1_ps(lim.min_conf);
+            let scale = _mm_set1_ps(lim.scale);
             for x in 0..sw {
-                let c = x + p - 1;
-                let col = c * L;
-                let running = i > 0;
-                let (ci, co) = if running {
-                    (ld8(cin.add(col)), ld8(cout.add(col)))
-                } else {
-                    (ones, ones)
-                };
-                let qn = vb.add(vcol(c));
-                // Column `x - 1`, leaving the window (slot `x`; slot 0 is zero).
-                let qo = vb.add(x * maps * L);
-                let mut best = ones;
-                let mut delay = _mm_setzero_si128();
-                let mut m = 0;
-                for k in 1..=depth {
-                    let mut mk = ones;
-                    for dyi in 0..SIDE {
-                        let kd = (k - 1) * SIDE + dyi;
-                        let (bi, bo) = (pin[kd].add(col), pout[kd].add(col));
-                        for dxi in 0..SIDE {
-                            let at = qn.add(m * L);
-                            let mut vn = ld(at);
-                            if running {
-                                let d = _mm_sub_epi16(
-                                    ad(ci, ld8(bi.sub(dxi * L))),
-                                    ad(co, ld8(bo.sub(dxi * L))),
-                                );
-                                vn = _mm_add_epi16(vn, d);
-                                st(at, vn);
-                            }
-                            let hm = hb.add(m * L);
-                            let s = _mm_sub_epi16(_mm_add_epi16(ld(hm), vn), ld(qo.add(m * L)));
-                            st(hm, s);
-                            mk = _mm_min_epu16(mk, s);
-                            m += 1;
-                        }
+                let w = self.win.as_ptr().add(x * (N + 2) * L);
+                let delay = ld(w.add(L));
+                let g: [__m128i; N] = std::array::from_fn(|m| ld(w.add((2 + m) * L)));
+                let fx: [__m128i; SIDE] = std::array::from_fn(|ix| {
+                    let mut a = g[ix];
+                    for iy in 1..SIDE {
+                        a = _mm_min_epu16(a, g[iy * SIDE + ix]);
                     }
-                    let nb = _mm_min_epu16(mk, best);
-                    let improved = _mm_xor_si128(_mm_cmpeq_epi16(nb, best), ones);
-                    best = nb;
-                    delay = _mm_blendv_epi8(delay, _mm_set1_epi16(k as i16), improved);
-                }
-                let o = x * L;
-                st(delay_out.add(o), delay);
-                // The grid of each lane's winning delay: a blend per delay that won in
-                // some lane (a plain copy where it won in all).
-                for k in 1..=depth {
-                    let mask = _mm_cmpeq_epi16(delay, _mm_set1_epi16(k as i16));
-                    let bits = _mm_movemask_epi8(mask);
-                    if bits == 0 {
-                        continue;
+                    a
+                });
+                let fy: [__m128i; SIDE] = std::array::from_fn(|iy| {
+                    let mut a = g[iy * SIDE];
+                    for ix in 1..SIDE {
+                        a = _mm_min_epu16(a, g[iy * SIDE + ix]);
                     }
-                    let hk = hb.add((k - 1) * n * L);
-                    for oi in 0..n {
-                        let s = ld(hk.add(oi * L));
-                        let at = grid_out.add(oi * gstride + o);
-                        let v = if bits == 0xffff {
-                            s
-                        } else {
-                            _mm_blendv_epi8(ld(at), s, mask)
-                        };
-                        st(at, v);
+                    a
+                });
+                for half in 0..2 {
+                    // u16 lanes `4 half ..` as exact f32.
+                    let f = |v: __m128i| {
+                        let v = if half == 0 { v } else { _mm_srli_si128::<8>(v) };
+                        _mm_cvtepi32_ps(_mm_cvtepu16_epi32(v))
+                    };
+                    let mut sum = _mm_setzero_si128();
+                    for &v in &g {
+                        let v = if half == 0 { v } else { _mm_srli_si128::<8>(v) };
+                        sum = _mm_add_epi32(sum, _mm_cvtepu16_epi32(v));
+                    }
+                    let s = _mm_cvtepi32_ps(sum);
+                    let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
+                    let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
+                    let mut best = fxf[0];
+                    for &v in &fxf[1..] {
+                        best = _mm_min_ps(best, v);
+                    }
+                    let (nx, qx) = axis_sse::<SIDE>(&fxf);
+                    let (ny, qy) = axis_sse::<SIDE>(&fyf);
+                    let cf = _mm_div_ps(_mm_sub_ps(s, _mm_mul_ps(n, best)), s);
+                    let cf = _mm_and_ps(cf, _mm_cmpgt_ps(s, zero));
+                    let ok = _mm_and_ps(_mm_cmpngt_ps(best, max_sad), _mm_cmpnlt_ps(cf, min_conf));
+                    let k = f(delay);
+                    let u = _mm_div_ps(_mm_mul_ps(nx, scale), _mm_mul_ps(qx, k));
+                    let v = _mm_div_ps(_mm_mul_ps(ny, scale), _mm_mul_ps(qy, k));
+                    let o = x * L + 4 * half;
+                    _mm_storeu_ps(self.u.as_mut_ptr().add(o), _mm_and_ps(u, ok));
+                    _mm_storeu_ps(self.vv.as_mut_ptr().add(o), _mm_and_ps(v, ok));
+                    _mm_storeu_ps(self.conf.as_mut_ptr().add(o), cf);
+                    let bits = _mm_movemask_ps(ok);
+                    for l in 0..4 {
+                        self.valid[o + l] = ((bits >> l) & 1) as u8;
                     }
                 }
             }
         }
+    }
+}
+
+/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f` as
+/// `(numerator, denominator)`.
+///
+/// # Safety
+/// The CPU must support SSE4.1; only called from functions enabling it.
+#[inline(always)]
+unsafe fn axis_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> (__m128, __m128) {
+    // SAFETY: register-only SSE4.1 operations.
+    unsafe {
+        let zero = _mm_setzero_ps();
+        let one = _mm_set1_ps(1.0);
+        let mut s0 = f[0];
+        let mut w = zero;
+        for (i, &fi) in f.iter().enumerate().skip(1) {
+            let lt = _mm_cmplt_ps(fi, s0);
+            s0 = _mm_blendv_ps(s0, fi, lt);
+            w = _mm_blendv_ps(w, _mm_set1_ps(i as f32), lt);
+        }
+        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
+        let (mut minus, mut plus) = (f[0], f[SIDE - 1]);
+        for i in 1..SIDE - 1 {
+            let eq = _mm_cmpeq_ps(w, _mm_set1_ps(i as f32));
+            minus = _mm_blendv_ps(minus, f[i - 1], eq);
+            plus = _mm_blendv_ps(plus, f[i + 1], eq);
+        }
+        let pos = _mm_cmpgt_ps(s0, zero);
+        let den_in = _mm_mul_ps(_mm_set1_ps(2.0), _mm_sub_ps(_mm_max_ps(minus, plus), s0));
+        let ok_in = _mm_and_ps(pos, _mm_cmpgt_ps(den_in, zero));
+        let num_in = _mm_sub_ps(minus, plus);
+        let left = _mm_cmpeq_ps(w, zero);
+        let dir = _mm_blendv_ps(one, _mm_set1_ps(-1.0), left);
+        let inner = _mm_blendv_ps(f[SIDE - 2], f[1], left);
+        let far = _mm_blendv_ps(f[SIDE - 3], f[2], left);
+        let slope = _mm_sub_ps(far, inner);
+        let beyond = _mm_and_ps(
+            _mm_cmpgt_ps(slope, zero),
+            _mm_cmpge_ps(_mm_sub_ps(inner, s0), slope),
+        );
+        let ok_edge = _mm_and_ps(pos, _mm_cmpgt_ps(inner, s0));
+        let ds0 = _mm_mul_ps(dir, s0);
+        let num_edge = _mm_blendv_ps(_mm_sub_ps(zero, ds0), ds0, beyond);
+        let den_edge = _mm_blendv_ps(_mm_add_ps(inner, s0), _mm_sub_ps(inner, s0), beyond);
+        let edge = _mm_or_ps(left, _mm_cmpeq_ps(w, _mm_set1_ps((SIDE - 1) as f32)));
+        let num = _mm_blendv_ps(num_in, num_edge, edge);
+        let den = _mm_blendv_ps(den_in, den_edge, edge);
+        let ok = _mm_blendv_ps(ok_in, ok_edge, edge);
+        let num = _mm_and_ps(num, ok);
+        let den = _mm_blendv_ps(one, den, ok);
+        let half = _mm_mul_ps(_mm_set1_ps(0.5), den);
+        let num = _mm_min_ps(_mm_max_ps(num, _mm_sub_ps(zero, half)), half);
+        (_mm_add_ps(_mm_mul_ps(d, den), num), den)
     }
 }

@@ -86,8 +86,8 @@ fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: Row
         }
         let fxf = fx.map(|a| a.map(f32::from));
         let fyf = fy.map(|a| a.map(f32::from));
-        let ux = axis::<SIDE>(&fxf);
-        let uy = axis::<SIDE>(&fyf);
+        let (px, qx) = axis::<SIDE>(&fxf);
+        let (py, qy) = axis::<SIDE>(&fyf);
         let delay = &win.delay[c0..c0 + LANES];
         let (mut u, mut v, mut valid, mut conf) =
             ([0f32; LANES], [0f32; LANES], [0u8; LANES], [0f32; LANES]);
@@ -96,18 +96,23 @@ fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: Row
             for f in &fxf[1..] {
                 best = best.min(f[l]);
             }
-            let mean = sum[l] as f32 / n;
-            let cf = if mean > 0.0 {
-                ((mean - best) / mean).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+            // Exact integers in f32 (below 2^24), so one rounding each.
+            let s = sum[l] as f32;
+            let cf = if s > 0.0 { (s - n * best) / s } else { 0.0 };
             let ok = !(best > lim.max_sad || cf < lim.min_conf);
             let k = f32::from(delay[l]);
             conf[l] = cf;
             valid[l] = u8::from(ok);
-            u[l] = if ok { ux[l] / k * lim.scale } else { 0.0 };
-            v[l] = if ok { uy[l] / k * lim.scale } else { 0.0 };
+            u[l] = if ok {
+                px[l] * lim.scale / (qx[l] * k)
+            } else {
+                0.0
+            };
+            v[l] = if ok {
+                py[l] * lim.scale / (qy[l] * k)
+            } else {
+                0.0
+            };
         }
         let m = LANES.min(sw - c0);
         out.u[c0..c0 + m].copy_from_slice(&u[..m]);
@@ -117,12 +122,15 @@ fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: Row
     }
 }
 
-/// [`GridFit::axis`](super::GridFit) for every lane of the profiles `f`.
+/// [`GridFit::axis`](super::GridFit) for every lane of the profiles `f`: the
+/// sub-pixel position as a numerator and a positive denominator (exact integers or
+/// halves), without dividing.
 #[inline(always)]
-fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> [f32; LANES] {
+fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> ([f32; LANES], [f32; LANES]) {
     let r = (SIDE / 2) as f32;
     let last = (SIDE - 1) as f32;
-    let mut out = [0f32; LANES];
+    let mut num_out = [0f32; LANES];
+    let mut den_out = [1f32; LANES];
     for l in 0..LANES {
         let mut s0 = f[0][l];
         let mut w = 0.0f32;
@@ -141,13 +149,9 @@ fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> [f32; LANES] {
                 plus = f[i + 1][l];
             }
         }
-        let denom = 2.0 * (minus.max(plus) - s0);
-        let fit = if s0 > 0.0 && denom > 0.0 {
-            ((minus - plus) / denom).clamp(-0.5, 0.5)
-        } else {
-            0.0
-        };
-        let inside = d + fit;
+        let den_in = 2.0 * (minus.max(plus) - s0);
+        let ok_in = s0 > 0.0 && den_in > 0.0;
+        let num_in = minus - plus;
         // On the edge.
         let left = w == 0.0;
         let (dir, inner, far) = if left {
@@ -157,17 +161,19 @@ fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> [f32; LANES] {
         };
         let slope = far - inner;
         let beyond = slope > 0.0 && inner - s0 >= slope;
-        let res = if beyond {
-            s0 / (inner - s0)
+        let ok_edge = s0 > 0.0 && inner > s0;
+        let num_edge = if beyond { dir * s0 } else { -dir * s0 };
+        let den_edge = if beyond { inner - s0 } else { inner + s0 };
+        let edge = left || w == last;
+        let (num, den, ok) = if edge {
+            (num_edge, den_edge, ok_edge)
         } else {
-            -s0 / (inner + s0)
+            (num_in, den_in, ok_in)
         };
-        let edge = if s0 <= 0.0 || inner <= s0 {
-            d
-        } else {
-            d + dir * res.clamp(-0.5, 0.5)
-        };
-        out[l] = if left || w == last { edge } else { inside };
+        let (num, den) = if ok { (num, den) } else { (0.0, 1.0) };
+        let half = 0.5 * den;
+        num_out[l] = d * den + num.max(-half).min(half);
+        den_out[l] = den;
     }
-    out
+    (num_out, den_out)
 }
