@@ -19,9 +19,11 @@
 //! into vector code (AVX2 when the CPU has it, chosen at run time), in strips of
 //! [`STRIP_WIDTH`] columns so the column sums stay in L1 cache. On x86_64 with SSE4.1
 //! a faster kernel (`camus/band.rs`) takes eight bands of rows as the vector lanes, over
-//! a second, interleaved copy of each frame made once when it arrives, so the horizontal
-//! sums become running sums too. A direct-summation reference checks every fast path in
-//! the tests (bit-identical winners).
+//! a copy of each frame made once when it arrives that interleaves, per lane, the pixel
+//! entering a patch column with the one leaving it, so the horizontal sums become
+//! running sums too and one u8 difference updates a vertical sum. Where it runs, the
+//! row kernels' frame ring and buffers are not allocated. A direct-summation reference
+//! checks every fast path in the tests (bit-identical winners and flow).
 //!
 //! # Sub-pixel refinement, confidence, validity
 //! The integer winner is refined per axis from the search grid at the winning delay. The
@@ -233,7 +235,10 @@ pub struct Camus {
     pad: usize,
     padded_width: usize,
     padded_height: usize,
-    /// S + 1 padded frames; `head` is the slot of the newest.
+    /// Ring slots: S + 1 frames; `head` is the slot of the newest.
+    slots: usize,
+    /// The padded frames of the slots, or, when the band kernel keeps its own copies,
+    /// one padded frame to build them from.
     ring: Vec<Vec<u8>>,
     head: usize,
     count: usize,
@@ -262,6 +267,7 @@ impl Camus {
             pad: 0,
             padded_width: 0,
             padded_height: 0,
+            slots: 0,
             ring: Vec::new(),
             head: 0,
             count: 0,
@@ -313,18 +319,27 @@ impl Camus {
         self.padded_width = width + 2 * self.pad;
         self.padded_height = height + 2 * self.pad;
         let n = self.padded_width * self.padded_height + sad::FRAME_SLACK;
-        self.ring = vec![vec![0u8; n]; p.temporal_depth + 1];
+        self.slots = p.temporal_depth + 1;
         self.head = 0;
         self.count = 0;
         let geo = self.geometry();
-        self.colsum = vec![0; geo.colsum_len()];
-        self.delay = vec![0; STRIP_WIDTH];
-        self.grid = vec![0; geo.offsets * STRIP_WIDTH];
+        // The row kernels' frames and buffers only where they run (and in the tests,
+        // which compare every kernel).
+        let rows_kernel = !band_usable() || cfg!(test);
+        let (plain, colsum, strip) = if rows_kernel {
+            (self.slots, geo.colsum_len(), STRIP_WIDTH)
+        } else {
+            (1, 0, 0)
+        };
+        self.ring = vec![vec![0u8; n]; plain];
+        self.colsum = vec![0; colsum];
+        self.delay = vec![0; strip];
+        self.grid = vec![0; geo.offsets * strip];
         self.confidence.resize(width, height);
         #[cfg(target_arch = "x86_64")]
-        {
+        if band_usable() {
             self.bands = band::Bands::new(
-                self.ring.len(),
+                self.slots,
                 height,
                 self.padded_width,
                 self.padded_height,
@@ -348,9 +363,12 @@ impl Camus {
     }
 
     fn store(&mut self, slot: usize, frame: &ImageView<'_, u8>) {
-        pad_into(frame, &mut self.ring[slot], self.padded_width, self.pad);
+        let plain = slot % self.ring.len();
+        pad_into(frame, &mut self.ring[plain], self.padded_width, self.pad);
         #[cfg(target_arch = "x86_64")]
-        self.bands.store(slot, &self.ring[slot]);
+        if band_usable() {
+            self.bands.store(slot, &self.ring[plain]);
+        }
     }
 
     /// Feeds the next frame. Once `temporal_depth + 1` frames have been seen, writes the
@@ -365,7 +383,7 @@ impl Camus {
         self.check_frame("Camus frame", frame)?;
         let (w, h) = self.output_size(frame.width(), frame.height());
         self.prepare(w, h);
-        let slots = self.ring.len();
+        let slots = self.slots;
         self.head = (self.head + 1) % slots;
         let slot = self.head;
         if self.params.subsample > 1 {
@@ -420,7 +438,7 @@ impl Camus {
             }
         }
         self.prepare(current.width(), current.height());
-        let slots = self.ring.len();
+        let slots = self.slots;
         self.head = depth; // newest in the last slot; age a in slot depth - a
         self.store(depth, current);
         for (i, p) in past.iter().take(depth).enumerate() {
@@ -432,7 +450,7 @@ impl Camus {
     }
 
     fn slot_of_age(&self, age: usize) -> usize {
-        let n = self.ring.len();
+        let n = self.slots;
         (self.head + n - age) % n
     }
 
@@ -471,7 +489,7 @@ impl Camus {
             ages: &ages,
         };
         #[cfg(target_arch = "x86_64")]
-        if kernel == Kernel::Fast && band::usable() {
+        if kernel == Kernel::Fast && band_usable() {
             let conf = &mut self.confidence;
             self.bands
                 .run(&geo, &ages, (w, h), STRIP_WIDTH, limits, out, conf);
@@ -531,6 +549,18 @@ enum Kernel {
     /// [`sad::pixel_reference`].
     #[cfg(test)]
     Reference,
+}
+
+/// Whether the band kernel runs on this CPU.
+fn band_usable() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        band::usable()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Copies `src` into a padded buffer (`pad` replicated pixels on each side).
