@@ -67,6 +67,56 @@ fn transpose_8x16(src: &[&[u8]; L], x: usize, out: &mut [u8; 16 * L]) {
     }
 }
 
+/// Writes lane `l` of the values `src` (index `x * L + l`, `x < sw`) to row `l * b + i`
+/// (those below `h`), columns `x0..x0 + sw`, of the `w x h` image `dst`, transposing
+/// 4 x 4 blocks.
+fn scatter(
+    src: &[f32],
+    sw: usize,
+    dst: &mut [f32],
+    (w, h): (usize, usize),
+    b: usize,
+    i: usize,
+    x0: usize,
+) {
+    assert!(src.len() >= sw * L && dst.len() >= w * h && x0 + sw <= w);
+    let whole = sw / 4 * 4;
+    for half in 0..2 {
+        let ys: [usize; 4] = std::array::from_fn(|j| (4 * half + j) * b + i);
+        for x in (0..whole).step_by(4) {
+            // SAFETY: SSE is part of x86_64; the loads are of `src[(x + c) * L + 4 half
+            // ..][..4]` (below `sw * L`), the stores of rows checked below `h`, columns
+            // `x0 + x .. x0 + x + 4 <= w`.
+            unsafe {
+                let a: [__m128; 4] =
+                    std::array::from_fn(|c| _mm_loadu_ps(src.as_ptr().add((x + c) * L + 4 * half)));
+                let t0 = _mm_unpacklo_ps(a[0], a[1]);
+                let t1 = _mm_unpacklo_ps(a[2], a[3]);
+                let t2 = _mm_unpackhi_ps(a[0], a[1]);
+                let t3 = _mm_unpackhi_ps(a[2], a[3]);
+                let r = [
+                    _mm_movelh_ps(t0, t1),
+                    _mm_movehl_ps(t1, t0),
+                    _mm_movelh_ps(t2, t3),
+                    _mm_movehl_ps(t3, t2),
+                ];
+                for (j, &y) in ys.iter().enumerate() {
+                    if y < h {
+                        _mm_storeu_ps(dst.as_mut_ptr().add(y * w + x0 + x), r[j]);
+                    }
+                }
+            }
+        }
+        for (j, &y) in ys.iter().enumerate() {
+            if y < h {
+                for x in whole..sw {
+                    dst[y * w + x0 + x] = src[x * L + 4 * half + j];
+                }
+            }
+        }
+    }
+}
+
 /// Byte pairs of two interleaved rows: `out[x * 16 + 2 l] = a[x * 8 + l]`,
 /// `out[x * 16 + 2 l + 1] = b[x * 8 + l]`.
 fn zip_rows(a: &[u8], b: &[u8], out: &mut [u8]) {
@@ -229,23 +279,17 @@ impl Bands {
                     continue;
                 }
                 let i = i as usize;
+                let (b, rows) = (self.b, h);
+                scatter(&self.u, sw, out.u.as_mut_slice(), (w, rows), b, i, x0);
+                scatter(&self.vv, sw, out.v.as_mut_slice(), (w, rows), b, i, x0);
+                scatter(&self.conf, sw, conf.as_mut_slice(), (w, rows), b, i, x0);
                 for l in 0..L {
-                    let y = l * self.b + i;
+                    let y = l * b + i;
                     if y >= h {
                         break;
                     }
-                    let at = |x: usize| x * L + l;
-                    for (x, d) in out.u.row_mut(y)[x0..x0 + sw].iter_mut().enumerate() {
-                        *d = self.u[at(x)];
-                    }
-                    for (x, d) in out.v.row_mut(y)[x0..x0 + sw].iter_mut().enumerate() {
-                        *d = self.vv[at(x)];
-                    }
                     for (x, d) in out.valid.row_mut(y)[x0..x0 + sw].iter_mut().enumerate() {
-                        *d = self.valid[at(x)];
-                    }
-                    for (x, d) in conf.row_mut(y)[x0..x0 + sw].iter_mut().enumerate() {
-                        *d = self.conf[at(x)];
+                        *d = self.valid[x * L + l];
                     }
                 }
             }
