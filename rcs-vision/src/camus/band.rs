@@ -117,6 +117,63 @@ fn scatter(
     }
 }
 
+/// [`scatter`] for bytes, transposing 8 x 8 blocks.
+fn scatter_u8(
+    src: &[u8],
+    sw: usize,
+    dst: &mut [u8],
+    (w, h): (usize, usize),
+    b: usize,
+    i: usize,
+    x0: usize,
+) {
+    assert!(src.len() >= sw * L && dst.len() >= w * h && x0 + sw <= w);
+    let whole = sw / 8 * 8;
+    let ys: [usize; L] = std::array::from_fn(|l| l * b + i);
+    for x in (0..whole).step_by(8) {
+        // SAFETY: SSE2 is part of x86_64; the loads are of `src[(x + c) * L..][..8]`
+        // (below `sw * L`), the stores of rows checked below `h`, columns
+        // `x0 + x .. x0 + x + 8 <= w`.
+        unsafe {
+            let a: [__m128i; 8] =
+                std::array::from_fn(|c| _mm_loadl_epi64(src.as_ptr().add((x + c) * L).cast()));
+            let s0 = _mm_unpacklo_epi8(a[0], a[1]);
+            let s1 = _mm_unpacklo_epi8(a[2], a[3]);
+            let s2 = _mm_unpacklo_epi8(a[4], a[5]);
+            let s3 = _mm_unpacklo_epi8(a[6], a[7]);
+            let t0 = _mm_unpacklo_epi16(s0, s1);
+            let t1 = _mm_unpackhi_epi16(s0, s1);
+            let t2 = _mm_unpacklo_epi16(s2, s3);
+            let t3 = _mm_unpackhi_epi16(s2, s3);
+            // Lanes (2q, 2q + 1) in the low and high halves of `u[q]`.
+            let u = [
+                _mm_unpacklo_epi32(t0, t2),
+                _mm_unpackhi_epi32(t0, t2),
+                _mm_unpacklo_epi32(t1, t3),
+                _mm_unpackhi_epi32(t1, t3),
+            ];
+            for (l, &y) in ys.iter().enumerate() {
+                if y < h {
+                    let v = u[l / 2];
+                    let v = if l % 2 == 0 {
+                        v
+                    } else {
+                        _mm_unpackhi_epi64(v, v)
+                    };
+                    _mm_storel_epi64(dst.as_mut_ptr().add(y * w + x0 + x).cast(), v);
+                }
+            }
+        }
+    }
+    for (l, &y) in ys.iter().enumerate() {
+        if y < h {
+            for x in whole..sw {
+                dst[y * w + x0 + x] = src[x * L + l];
+            }
+        }
+    }
+}
+
 /// Byte pairs of two interleaved rows: `out[x * 16 + 2 l] = a[x * 8 + l]`,
 /// `out[x * 16 + 2 l + 1] = b[x * 8 + l]`.
 fn zip_rows(a: &[u8], b: &[u8], out: &mut [u8]) {
@@ -283,15 +340,15 @@ impl Bands {
                 scatter(&self.u, sw, out.u.as_mut_slice(), (w, rows), b, i, x0);
                 scatter(&self.vv, sw, out.v.as_mut_slice(), (w, rows), b, i, x0);
                 scatter(&self.conf, sw, conf.as_mut_slice(), (w, rows), b, i, x0);
-                for l in 0..L {
-                    let y = l * b + i;
-                    if y >= h {
-                        break;
-                    }
-                    for (x, d) in out.valid.row_mut(y)[x0..x0 + sw].iter_mut().enumerate() {
-                        *d = self.valid[x * L + l];
-                    }
-                }
+                scatter_u8(
+                    &self.valid,
+                    sw,
+                    out.valid.as_mut_slice(),
+                    (w, rows),
+                    b,
+                    i,
+                    x0,
+                );
             }
             x0 += sw;
         }
