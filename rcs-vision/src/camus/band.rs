@@ -516,11 +516,14 @@ impl Bands {
                         let nb = _mm_min_epu16(mk, b);
                         // Lanes where this delay is strictly better.
                         let improved = _mm_xor_si128(_mm_cmpeq_epi16(nb, b), ones);
-                        st(best, nb);
-                        st(delay, _mm_blendv_epi8(ld(delay), kv, improved));
-                        for (m, &h) in hs.iter().enumerate() {
-                            let gq = grid.add(m * L);
-                            st(gq, _mm_blendv_epi8(ld(gq), h, improved));
+                        // Most columns keep their winner at the later delays.
+                        if _mm_movemask_epi8(improved) != 0 {
+                            st(best, nb);
+                            st(delay, _mm_blendv_epi8(ld(delay), kv, improved));
+                            for (m, &h) in hs.iter().enumerate() {
+                                let gq = grid.add(m * L);
+                                st(gq, _mm_blendv_epi8(ld(gq), h, improved));
+                            }
                         }
                     }
                 }
