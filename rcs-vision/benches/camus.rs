@@ -10,7 +10,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rcs_vision::Flow;
 use rcs_vision::camus::{Camus, CamusParams};
 use rcs_vision::image::Image;
-use rcs_vision::synthetic::{Affine2, SyntheticSequence, Texture};
+use rcs_vision::synthetic::{Affine2, SyntheticSequence, Texture, add_noise};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -80,6 +80,36 @@ fn bench(c: &mut Criterion) {
             });
         }
     }
+    // Held-out data for the data-dependent branches: another texture and motion, with
+    // sensor noise (grey-level sigma 6), so the winners change often along a row.
+    let seq = SyntheticSequence::new(
+        Texture::standard(3),
+        Affine2::translation(-0.7, 0.45),
+        316,
+        252,
+    );
+    let noisy: Vec<Image<u8>> = (0..22)
+        .map(|k| {
+            let mut f = seq.frame(k);
+            add_noise(&mut f, 6.0, k as u64);
+            f.to_u8()
+        })
+        .collect();
+    let mut camus = Camus::new(CamusParams::default()).expect("valid parameters");
+    let mut out = Flow::new(0, 0);
+    let mut next = 0;
+    group.bench_function("316x252_S10_7x7_3x3_noisy_push", |b| {
+        b.iter_custom(|iters| {
+            timed(iters, || {
+                let f = &noisy[next % noisy.len()];
+                next += 1;
+                camus
+                    .push(black_box(&f.view()), &mut out)
+                    .expect("same-size frames");
+                black_box(&out);
+            })
+        })
+    });
     group.finish();
 }
 
