@@ -19,9 +19,11 @@
 //! into vector code (AVX2 when the CPU has it, chosen at run time), in strips of
 //! [`STRIP_WIDTH`] columns so the column sums stay in L1 cache. On x86_64 with SSE4.1
 //! a faster kernel (`camus/band.rs`) takes eight bands of rows as the vector lanes, over
-//! a second, interleaved copy of each frame made once when it arrives, so the horizontal
-//! sums become running sums too. A direct-summation reference checks every fast path in
-//! the tests (bit-identical winners).
+//! a copy of each frame made once when it arrives that interleaves, per lane, the pixel
+//! entering a patch column with the one leaving it, so the horizontal sums become
+//! running sums too and one u8 difference updates a vertical sum. Where it runs, the
+//! row kernels' frame ring and buffers are not allocated. A direct-summation reference
+//! checks every fast path in the tests (bit-identical winners and flow).
 //!
 //! # Sub-pixel refinement, confidence, validity
 //! The integer winner is refined per axis from the search grid at the winning delay. The
@@ -33,9 +35,10 @@
 //! displacement falls short of or beyond `d`, and the one-sided V with a zero floor
 //! through the two nearest samples says how far (the SAD of a patch grows more slowly
 //! than linearly at larger displacements, so the nearest samples are the reliable ones).
-//! The velocity is `(d + delta) / k`.
+//! The velocity is `(d + delta) / k` (times the subsampling factor), computed as one
+//! rounded division of exact integers: the fits are kept as numerator and denominator.
 //!
-//! The confidence is `(mean - best) / mean` of the SADs of the search grid at the winning
+//! The confidence is `(mean - best) / mean` (computed as `(sum - n best) / sum`) of the SADs of the search grid at the winning
 //! delay (0: flat, ambiguous; 1: a sharp, perfect match). A pixel whose best mean absolute
 //! difference exceeds `max_mean_abs_diff` or whose confidence is below `min_confidence`
 //! is marked invalid, not guessed. Near the border, patches use replicated edge pixels.
@@ -232,7 +235,10 @@ pub struct Camus {
     pad: usize,
     padded_width: usize,
     padded_height: usize,
-    /// S + 1 padded frames; `head` is the slot of the newest.
+    /// Ring slots: S + 1 frames; `head` is the slot of the newest.
+    slots: usize,
+    /// The padded frames of the slots, or, when the band kernel keeps its own copies,
+    /// one padded frame to build them from.
     ring: Vec<Vec<u8>>,
     head: usize,
     count: usize,
@@ -261,6 +267,7 @@ impl Camus {
             pad: 0,
             padded_width: 0,
             padded_height: 0,
+            slots: 0,
             ring: Vec::new(),
             head: 0,
             count: 0,
@@ -312,18 +319,27 @@ impl Camus {
         self.padded_width = width + 2 * self.pad;
         self.padded_height = height + 2 * self.pad;
         let n = self.padded_width * self.padded_height + sad::FRAME_SLACK;
-        self.ring = vec![vec![0u8; n]; p.temporal_depth + 1];
+        self.slots = p.temporal_depth + 1;
         self.head = 0;
         self.count = 0;
         let geo = self.geometry();
-        self.colsum = vec![0; geo.colsum_len()];
-        self.delay = vec![0; STRIP_WIDTH];
-        self.grid = vec![0; geo.offsets * STRIP_WIDTH];
+        // The row kernels' frames and buffers only where they run (and in the tests,
+        // which compare every kernel).
+        let rows_kernel = !band_usable() || cfg!(test);
+        let (plain, colsum, strip) = if rows_kernel {
+            (self.slots, geo.colsum_len(), STRIP_WIDTH)
+        } else {
+            (1, 0, 0)
+        };
+        self.ring = vec![vec![0u8; n]; plain];
+        self.colsum = vec![0; colsum];
+        self.delay = vec![0; strip];
+        self.grid = vec![0; geo.offsets * strip];
         self.confidence.resize(width, height);
         #[cfg(target_arch = "x86_64")]
-        {
+        if band_usable() {
             self.bands = band::Bands::new(
-                self.ring.len(),
+                self.slots,
                 height,
                 self.padded_width,
                 self.padded_height,
@@ -347,9 +363,12 @@ impl Camus {
     }
 
     fn store(&mut self, slot: usize, frame: &ImageView<'_, u8>) {
-        pad_into(frame, &mut self.ring[slot], self.padded_width, self.pad);
+        let plain = slot % self.ring.len();
+        pad_into(frame, &mut self.ring[plain], self.padded_width, self.pad);
         #[cfg(target_arch = "x86_64")]
-        self.bands.store(slot, &self.ring[slot]);
+        if band_usable() {
+            self.bands.store(slot, &self.ring[plain]);
+        }
     }
 
     /// Feeds the next frame. Once `temporal_depth + 1` frames have been seen, writes the
@@ -364,7 +383,7 @@ impl Camus {
         self.check_frame("Camus frame", frame)?;
         let (w, h) = self.output_size(frame.width(), frame.height());
         self.prepare(w, h);
-        let slots = self.ring.len();
+        let slots = self.slots;
         self.head = (self.head + 1) % slots;
         let slot = self.head;
         if self.params.subsample > 1 {
@@ -419,7 +438,7 @@ impl Camus {
             }
         }
         self.prepare(current.width(), current.height());
-        let slots = self.ring.len();
+        let slots = self.slots;
         self.head = depth; // newest in the last slot; age a in slot depth - a
         self.store(depth, current);
         for (i, p) in past.iter().take(depth).enumerate() {
@@ -431,7 +450,7 @@ impl Camus {
     }
 
     fn slot_of_age(&self, age: usize) -> usize {
-        let n = self.ring.len();
+        let n = self.slots;
         (self.head + n - age) % n
     }
 
@@ -470,7 +489,7 @@ impl Camus {
             ages: &ages,
         };
         #[cfg(target_arch = "x86_64")]
-        if kernel == Kernel::Fast && band::usable() {
+        if kernel == Kernel::Fast && band_usable() {
             let conf = &mut self.confidence;
             self.bands
                 .run(&geo, &ages, (w, h), STRIP_WIDTH, limits, out, conf);
@@ -530,6 +549,18 @@ enum Kernel {
     /// [`sad::pixel_reference`].
     #[cfg(test)]
     Reference,
+}
+
+/// Whether the band kernel runs on this CPU.
+fn band_usable() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        band::usable()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Copies `src` into a padded buffer (`pad` replicated pixels on each side).
@@ -603,9 +634,10 @@ impl GridFit {
         }
     }
 
-    /// `(dx, dy, confidence)` from the grid SADs `g` (row-major, dy outer).
+    /// `(dx, dy, confidence)` from the grid SADs `g` (row-major, dy outer), each
+    /// displacement as `(numerator, denominator)` (see [`GridFit::axis`]).
     #[inline]
-    fn displacement(&self, g: &[f32]) -> (f32, f32, f32) {
+    fn displacement(&self, g: &[f32]) -> ((f32, f32), (f32, f32), f32) {
         let (side, n) = (self.side, self.n);
         let g = &g[..n];
         let mut fx = [f32::INFINITY; 2 * MAX_SEARCH_RADIUS + 1];
@@ -618,18 +650,21 @@ impl GridFit {
             sum += s;
         }
         let best = fx[..side].iter().copied().fold(f32::INFINITY, f32::min);
-        let mean = sum / n as f32;
-        let conf = if mean > 0.0 {
-            ((mean - best) / mean).clamp(0.0, 1.0)
+        // `(mean - best) / mean` with the mean's division folded in (exact integers).
+        let conf = if sum > 0.0 {
+            (sum - n as f32 * best) / sum
         } else {
             0.0
         };
         (self.axis(&fx[..side]), self.axis(&fy[..side]), conf)
     }
 
-    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`.
+    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`, as a
+    /// numerator and a positive denominator: `d + delta == num / den` exactly, with
+    /// `delta` the fit's offset clamped to -0.5..=0.5. The velocity is then one rounded
+    /// division, `num * scale / (den * k)` (all exact integers or halves in f32).
     #[inline]
-    fn axis(&self, f: &[f32]) -> f32 {
+    fn axis(&self, f: &[f32]) -> (f32, f32) {
         let r = self.r;
         let mut w = 0;
         for (i, &v) in f.iter().enumerate() {
@@ -639,39 +674,44 @@ impl GridFit {
         }
         let d = w as f32 - r as f32;
         let s0 = f[w];
-        if w > 0 && w < 2 * r {
-            return d + v_fit(f[w - 1], s0, f[w + 1]);
-        }
-        // On the edge: `dir` points outwards, `inner` is the neighbour inside.
-        let (dir, inner, far) = if w == 0 {
-            (-1.0, f[1], f[2])
+        // `delta = num / den`, `den > 0`.
+        let (num, den) = if w > 0 && w < 2 * r {
+            v_fit(f[w - 1], s0, f[w + 1])
         } else {
-            (1.0, f[w - 1], f[w - 2])
+            // On the edge: `dir` points outwards, `inner` is the neighbour inside.
+            let (dir, inner, far) = if w == 0 {
+                (-1.0, f[1], f[2])
+            } else {
+                (1.0, f[w - 1], f[w - 2])
+            };
+            if s0 <= 0.0 || inner <= s0 {
+                (0.0, 1.0)
+            } else {
+                // V through (far, inner, s0) at outward positions -1, 0, 1 from the
+                // inner sample.
+                let slope = far - inner;
+                if slope > 0.0 && inner - s0 >= slope {
+                    (dir * s0, inner - s0)
+                } else {
+                    (-dir * s0, inner + s0)
+                }
+            }
         };
-        if s0 <= 0.0 || inner <= s0 {
-            return d;
-        }
-        // V through (far, inner, s0) at outward positions -1, 0, 1 from the inner sample.
-        let slope = far - inner;
-        let beyond = slope > 0.0 && inner - s0 >= slope;
-        let res = if beyond {
-            s0 / (inner - s0)
-        } else {
-            -s0 / (inner + s0)
-        };
-        d + dir * res.clamp(-0.5, 0.5)
+        let half = 0.5 * den;
+        (d * den + num.clamp(-half, half), den)
     }
 }
 
 /// Equiangular (V) fit of three equally spaced samples with the middle one smallest:
-/// the offset of the minimum from the middle sample, in -0.5..=0.5 (0 for an exact match).
+/// the offset of the minimum from the middle sample as `(numerator, denominator)`
+/// (before clamping to -0.5..=0.5; `(0, 1)` for an exact match or a flat profile).
 #[cfg(test)]
-fn v_fit(minus: f32, mid: f32, plus: f32) -> f32 {
+fn v_fit(minus: f32, mid: f32, plus: f32) -> (f32, f32) {
     let denom = 2.0 * (minus.max(plus) - mid);
     if mid > 0.0 && denom > 0.0 {
-        ((minus - plus) / denom).clamp(-0.5, 0.5)
+        (minus - plus, denom)
     } else {
-        0.0
+        (0.0, 1.0)
     }
 }
 
@@ -844,7 +884,7 @@ mod tests {
                         let g: Vec<f32> = (0..n)
                             .map(|oi| f32::from(win.grid[oi * STRIP_WIDTH + j]))
                             .collect();
-                        let (dx, dy, c) = fit.displacement(&g);
+                        let ((nx, qx), (ny, qy), c) = fit.displacement(&g);
                         let b = g.iter().copied().fold(f32::INFINITY, f32::min);
                         let ok = !(b > lim.max_sad || c < lim.min_conf);
                         let k = f32::from(win.delay[j]);
@@ -853,7 +893,7 @@ mod tests {
                         if ok {
                             assert_eq!(
                                 (u[j], v[j]),
-                                (dx / k * 2.0, dy / k * 2.0),
+                                (nx * 2.0 / (qx * k), ny * 2.0 / (qy * k)),
                                 "r {r} column {j}: {g:?}"
                             );
                         } else {
@@ -876,6 +916,9 @@ mod tests {
             (64, 4),
             (65, 7),
             (130, 3),
+            // Several rows per band, so the running sums take rows off.
+            (19, 41),
+            (140, 26),
         ];
         for (i, &(w, h)) in sizes.iter().enumerate() {
             compare_kernels(w, h, CamusParams::default(), i as u64);
@@ -891,7 +934,8 @@ mod tests {
                 ..CamusParams::default()
             };
             compare_kernels(37, 6, params.clone(), 100 + i as u64);
-            compare_kernels(1, 4, params, 200 + i as u64);
+            compare_kernels(1, 4, params.clone(), 200 + i as u64);
+            compare_kernels(23, 45, params, 300 + i as u64);
         }
     }
 
