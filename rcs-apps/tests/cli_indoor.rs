@@ -33,6 +33,8 @@ fn json_keys_out_files_and_determinism() {
         "wall_time_s",
         "collisions",
         "distance_m",
+        "forward_distance_m",
+        "backward_distance_m",
         "min_clearance_m",
         "mean_speed_m_s",
         "levels",

@@ -470,8 +470,12 @@ pub struct Summary {
 pub struct IndoorFigures {
     /// Collision events.
     pub collisions: usize,
-    /// Distance driven, m.
+    /// Distance driven, m (forward plus backward).
     pub distance_m: f64,
+    /// Distance driven forward, m (the progress the 50% rule counts).
+    pub forward_distance_m: f64,
+    /// Distance driven backing up, m.
+    pub backward_distance_m: f64,
     /// Smallest footprint clearance, m.
     pub min_clearance_m: f64,
     /// Distance over time, m/s.
@@ -491,6 +495,8 @@ impl From<&IndoorSummary> for IndoorFigures {
         Self {
             collisions: s.collisions,
             distance_m: s.distance_m,
+            forward_distance_m: s.forward_distance_m,
+            backward_distance_m: s.backward_distance_m,
             min_clearance_m: s.min_clearance_m,
             mean_speed_m_s: s.mean_speed_m_s,
             stops: s.stops,
