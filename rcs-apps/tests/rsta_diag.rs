@@ -29,6 +29,8 @@ struct Vehicle {
     frames_track: usize,
     frames_centred: usize,
     err_sum: f64,
+    area_sum: usize,
+    range_sum: f64,
 }
 
 fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
@@ -41,13 +43,49 @@ fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
 #[test]
 #[ignore]
 fn rsta_diagnose_one_seed() {
-    let seed: u64 = env("RSTA_SEED", 1);
     let seconds: f64 = env("RSTA_SECONDS", 120.0);
     let events = std::env::var("RSTA_EVENTS").is_ok();
     let text = match std::env::var("RSTA_FILE") {
         Ok(p) => std::fs::read_to_string(p).unwrap(),
         Err(_) => include_str!("../../examples/rsta_on_the_move.ron").to_string(),
     };
+    // `RSTA_SEEDS=1,2,3` runs several seeds (one table line each at the end).
+    let seeds: Vec<u64> = match std::env::var("RSTA_SEEDS") {
+        Ok(s) => s.split(',').filter_map(|x| x.trim().parse().ok()).collect(),
+        Err(_) => vec![env("RSTA_SEED", 1)],
+    };
+    let mut lines = Vec::new();
+    for &seed in &seeds {
+        let t0 = std::time::Instant::now();
+        let f = diagnose(seed, seconds, &text, events);
+        lines.push(format!(
+            "seed {seed:4}: targets {} acquired {} tta {:?} centred {:.2} false {} tracking {:.1} s head err {:.2} est err {:.2} wall {:.1} s",
+            f.targets,
+            f.acquired,
+            f.time_to_acquire_s
+                .iter()
+                .map(|x| (x * 100.0).round() / 100.0)
+                .collect::<Vec<_>>(),
+            f.centered_fraction,
+            f.false_tracks,
+            f.tracking_s,
+            f.mean_head_error_deg,
+            f.mean_estimate_error_deg,
+            t0.elapsed().as_secs_f64()
+        ));
+    }
+    println!("---");
+    for l in &lines {
+        println!("{l}");
+    }
+}
+
+fn diagnose(seed: u64, seconds: f64, text: &str, events: bool) -> RstaFigures {
+    // `RSTA_TRACE=i`: every frame vehicle i is in view, the detections and tracks
+    // relative to it (degrees, pan/tilt).
+    let trace: Option<usize> = std::env::var("RSTA_TRACE")
+        .ok()
+        .and_then(|v| v.parse().ok());
     let mut r = Registry::with_builtins();
     rcs_motion::nodes::register(&mut r).unwrap();
     rcs_apps::rsta::nodes::register_with(
@@ -55,7 +93,7 @@ fn rsta_diagnose_one_seed() {
         rcs_apps::rsta::nodes::RstaOverrides { seed: Some(seed) },
     )
     .unwrap();
-    let h = load_str(&text, Some("rsta.ron"), &r).unwrap();
+    let h = load_str(text, Some("rsta.ron"), &r).unwrap();
     let mut sim = SimExecutor::new(h);
     let bb = sim.blackboard();
     let mut truth_r = bb.reader::<RstaTruth>("truth").unwrap();
@@ -67,6 +105,9 @@ fn rsta_diagnose_one_seed() {
     let mut v = [Vehicle::default(); MAX_VEHICLES];
     let mut last_mode = (EngageMode::Standing, None);
     let mut false_dets = 0usize;
+    // Scores of plausible detections (centre below the horizon) on and off vehicles.
+    let mut scores_on: Vec<f32> = Vec::new();
+    let mut scores_off: Vec<f32> = Vec::new();
     let mut dets_total = 0usize;
     let mut frames = 0usize;
     let mut skipped = 0usize;
@@ -92,6 +133,8 @@ fn rsta_diagnose_one_seed() {
                 }
                 if vt.area >= 6 && vt.in_for {
                     v[i].frames_view += 1;
+                    v[i].area_sum += vt.area;
+                    v[i].range_sum += vt.range_m;
                     v[i].t_view.get_or_insert(t.truth.time_s);
                 }
             }
@@ -184,9 +227,55 @@ fn rsta_diagnose_one_seed() {
                             }
                         }
                     }
+                    if o.tilt_rad < 0.5f64.to_radians() {
+                        if on {
+                            scores_on.push(o.score);
+                        } else {
+                            scores_off.push(o.score);
+                        }
+                    }
                     if !on {
                         false_dets += 1;
                     }
+                }
+                if let (Some(i), Some(k)) = (trace, trk_r.read())
+                    && let Some(Some(vt)) = t.truth.vehicles.get(i)
+                    && vt.area >= 6
+                {
+                    let near: Vec<String> = d
+                        .objects
+                        .iter()
+                        .map(|o| {
+                            let dp = wrap_angle(o.az_rad - d.yaw_rad - vt.pan_rad).to_degrees();
+                            format!("{dp:.1}/{:.1}", (o.tilt_rad - vt.tilt_rad).to_degrees())
+                        })
+                        .collect();
+                    let tr: Vec<String> = k
+                        .value
+                        .tracks
+                        .iter()
+                        .map(|k| {
+                            let (az, tilt) = k.predict(d.time_s);
+                            let dp = wrap_angle(az - d.yaw_rad - vt.pan_rad).to_degrees();
+                            format!(
+                                "#{} {dp:.1}/{:.1} h{} m{}{}",
+                                k.id,
+                                (tilt - vt.tilt_rad).to_degrees(),
+                                k.hits,
+                                k.misses,
+                                if k.confirmed { " C" } else { "" }
+                            )
+                        })
+                        .collect();
+                    println!(
+                        "{:6.2} {:?} skip {} veh pan {:.1} tilt {:.1} area {} | dets {near:?} | tracks {tr:?}",
+                        d.time_s,
+                        eng.mode,
+                        d.skipped,
+                        vt.pan_rad.to_degrees(),
+                        vt.tilt_rad.to_degrees(),
+                        vt.area
+                    );
                 }
                 if let Some(k) = trk_r.read() {
                     for k in k.value.tracks.iter().filter(|k| k.confirmed) {
@@ -212,6 +301,22 @@ fn rsta_diagnose_one_seed() {
     println!(
         "frames {frames} skipped {skipped} detections {dets_total} off-vehicle {false_dets}, confirmed-track-frames off vehicles {false_conf_frames}"
     );
+    for (name, v) in [("on", &mut scores_on), ("off", &mut scores_off)] {
+        v.sort_by(|a, b| a.total_cmp(b));
+        let q = |f: f64| {
+            v.get(((v.len() as f64 - 1.0) * f) as usize)
+                .copied()
+                .unwrap_or(0.0)
+        };
+        println!(
+            "plausible scores {name}: n {} p10 {:.2} p50 {:.2} p90 {:.2} p99 {:.2}",
+            v.len(),
+            q(0.1),
+            q(0.5),
+            q(0.9),
+            q(0.99)
+        );
+    }
     let rel = |a: Option<f64>, b: Option<f64>| match (a, b) {
         (Some(a), Some(b)) => format!("{:6.2}", a - b),
         _ => "     -".into(),
@@ -221,7 +326,7 @@ fn rsta_diagnose_one_seed() {
             continue;
         }
         println!(
-            "vehicle {i}: for at {:6.2}; view {} det {} conf {} acq {} (rel. to FOR) | frames for {} view {} det {} track {} centred {} mean err {:.2}",
+            "vehicle {i}: for at {:6.2}; view {} det {} conf {} acq {} (rel. to FOR) | frames for {} view {} det {} track {} centred {} mean err {:.2} | in view: area {} range {:.0} m",
             x.t_for.unwrap_or(0.0),
             rel(x.t_view, x.t_for),
             rel(x.t_det, x.t_for),
@@ -232,7 +337,10 @@ fn rsta_diagnose_one_seed() {
             x.frames_det,
             x.frames_track,
             x.frames_centred,
-            x.err_sum / x.frames_track.max(1) as f64
+            x.err_sum / x.frames_track.max(1) as f64,
+            x.area_sum / x.frames_view.max(1),
+            x.range_sum / x.frames_view.max(1) as f64
         );
     }
+    f
 }

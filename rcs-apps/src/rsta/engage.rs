@@ -16,6 +16,17 @@ use crate::sim::{SimError, check};
 /// Most track ids a search command can exclude.
 pub const MAX_EXCLUDED: usize = 4;
 
+/// The order of the scan's fixations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ScanOrder {
+    /// Left to right, then a saccade back to the left end.
+    #[default]
+    Sweep,
+    /// Left to right and back (every saccade one step; the inner fixations come round
+    /// twice as often as the ends).
+    PingPong,
+}
+
 /// Command of the engagement node (from the task level).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub enum EngageCommand {
@@ -75,7 +86,7 @@ pub struct Engagement {
     pub target_box: Option<(rcs_vision::imo::PixelBox, u64)>,
     /// Targets given up.
     pub given_up: u32,
-    /// Scan fixation index.
+    /// Step of the scan's order ([`EngageParams::scan_step`] gives the fixation).
     pub scan_index: usize,
 }
 
@@ -93,6 +104,14 @@ pub struct EngageParams {
     pub overlap: f64,
     /// Stare at each fixation this long once the head is on it, s.
     pub dwell_s: f64,
+    /// Stay at a fixation up to this much longer while a tentative (not yet confirmed)
+    /// track is in its view, s (0: never): the confirmation gets its frames.
+    pub dwell_extend_s: f64,
+    /// The order of the fixations.
+    pub scan_order: ScanOrder,
+    /// The step of the order the first scan starts at (with 3 fixations in ping-pong
+    /// order, 1 starts at the centre, where the head is at the start).
+    pub scan_start: usize,
     /// The head is on a fixation or target within this, degrees.
     pub on_target_deg: f64,
     /// A target unseen this long is lost, s.
@@ -123,6 +142,9 @@ impl Default for EngageParams {
             hfov_deg: 50.0,
             overlap: 0.15,
             dwell_s: 0.45,
+            dwell_extend_s: 0.0,
+            scan_order: ScanOrder::Sweep,
+            scan_start: 0,
             on_target_deg: 2.0,
             lost_after_s: 0.4,
             predict_s: 0.6,
@@ -161,6 +183,12 @@ impl EngageParams {
             self.overlap,
             "must be in 0..0.9",
         )?;
+        check(
+            self.dwell_extend_s >= 0.0 && self.dwell_extend_s.is_finite(),
+            "dwell_extend_s",
+            self.dwell_extend_s,
+            "must be >= 0",
+        )?;
         for (name, v) in [
             ("dwell_s", self.dwell_s),
             ("on_target_deg", self.on_target_deg),
@@ -184,6 +212,26 @@ impl EngageParams {
             return (0.5 * (a + b)).to_radians();
         }
         (a + (b - a) * (i % n) as f64 / (n - 1) as f64).to_radians()
+    }
+
+    /// Steps in one period of the scan's order.
+    pub fn scan_period(&self) -> usize {
+        let n = self.fixations();
+        match self.scan_order {
+            ScanOrder::Sweep => n,
+            ScanOrder::PingPong => (2 * n).saturating_sub(2).max(1),
+        }
+    }
+
+    /// The fixation (index for [`Self::fixation`]) at step `k` of the scan's order.
+    pub fn scan_step(&self, k: usize) -> usize {
+        let n = self.fixations();
+        let k = k % self.scan_period();
+        match self.scan_order {
+            ScanOrder::Sweep => k,
+            ScanOrder::PingPong if k < n => k,
+            ScanOrder::PingPong => 2 * n - 2 - k,
+        }
     }
 
     /// Number of fixations covering the range widened by half the field of view.
@@ -224,10 +272,14 @@ impl Engager {
     /// Bad parameters.
     pub fn new(params: EngageParams) -> Result<Self, SimError> {
         params.validate()?;
+        let state = Engagement {
+            scan_index: params.scan_start,
+            ..Engagement::default()
+        };
         Ok(Self {
             params,
             command: EngageCommand::Stand,
-            state: Engagement::default(),
+            state,
             fixation_az: 0.0,
             settled_s: None,
             last: None,
@@ -274,11 +326,22 @@ impl Engager {
         }
     }
 
-    fn start_scan(&mut self, now_s: f64, at: &Pointing, index: usize) {
+    fn start_scan(&mut self, now_s: f64, at: &Pointing, step: usize) {
         self.set_mode(EngageMode::Scanning, now_s);
-        self.state.scan_index = index % self.params.fixations();
-        self.fixation_az = wrap_angle(at.yaw_rad + self.params.fixation(self.state.scan_index));
+        self.state.scan_index = step % self.params.scan_period();
+        let fix = self.params.scan_step(self.state.scan_index);
+        self.fixation_az = wrap_angle(at.yaw_rad + self.params.fixation(fix));
         self.settled_s = None;
+    }
+
+    /// Whether a fresh tentative track lies inside the view of the head's direction.
+    fn tentative_in_view(&self, tracks: &TrackSet, now_s: f64, at: &Pointing) -> bool {
+        let half = (0.45 * self.params.hfov_deg).to_radians();
+        tracks.tracks.iter().any(|t| {
+            !t.confirmed
+                && now_s - t.last_seen_s < self.params.lost_after_s
+                && wrap_angle(t.predict(now_s).0 - at.yaw_rad - at.head_rad.0).abs() < half
+        })
     }
 
     fn engage(&mut self, t: &Track, now_s: f64) {
@@ -298,11 +361,13 @@ impl Engager {
         }
     }
 
-    /// A confirmed, not excluded track whose predicted pan is reachable: the one seen on
-    /// most frames.
+    /// A confirmed, not excluded track whose predicted pan is reachable (within the pan
+    /// range widened by the reach margin, as in [`Self::out_of_reach`]: a track beyond it
+    /// would be let go on the next cycle and restart the fixation): the one seen on most
+    /// frames.
     fn candidate<'a>(&self, tracks: &'a TrackSet, now_s: f64, at: &Pointing) -> Option<&'a Track> {
         let (a, b) = self.params.pan_range_deg;
-        let slack = self.params.hfov_deg / 2.0;
+        let slack = self.params.reach_margin_deg.min(self.params.hfov_deg / 2.0);
         tracks
             .tracks
             .iter()
@@ -344,7 +409,13 @@ impl Engager {
                     if self.settled_s.is_none() && err < on {
                         self.settled_s = Some(now_s);
                     }
-                    if self.settled_s.is_some_and(|s| now_s - s >= p.dwell_s) {
+                    let dwell =
+                        if p.dwell_extend_s > 0.0 && self.tentative_in_view(tracks, now_s, at) {
+                            p.dwell_s + p.dwell_extend_s
+                        } else {
+                            p.dwell_s
+                        };
+                    if self.settled_s.is_some_and(|s| now_s - s >= dwell) {
                         let next = self.state.scan_index + 1;
                         self.start_scan(now_s, at, next);
                     }
@@ -472,6 +543,20 @@ mod tests {
             confirmed: hits >= 4,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn ping_pong_order_steps_one_fixation_at_a_time() {
+        let p = EngageParams {
+            scan_order: ScanOrder::PingPong,
+            ..Default::default()
+        };
+        assert_eq!(p.scan_period(), 4);
+        let order: Vec<usize> = (0..8).map(|k| p.scan_step(k)).collect();
+        assert_eq!(order, [0, 1, 2, 1, 0, 1, 2, 1]);
+        let sweep = EngageParams::default();
+        let order: Vec<usize> = (0..4).map(|k| sweep.scan_step(k)).collect();
+        assert_eq!(order, [0, 1, 2, 0]);
     }
 
     #[test]

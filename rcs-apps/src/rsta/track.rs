@@ -291,8 +291,15 @@ pub struct TrackerParams {
     pub border_px: usize,
     /// Detections before a track is confirmed.
     pub confirm_hits: u32,
-    /// Consecutive in-view misses that drop a confirmed track (a tentative one: 2).
+    /// Consecutive in-view misses that drop a confirmed track.
     pub max_misses: u32,
+    /// Consecutive in-view misses that drop a tentative (not yet confirmed) track: more
+    /// lets a target whose detections come and go be confirmed, and clutter live longer.
+    pub tentative_max_misses: u32,
+    /// Association gate of a tentative track, degrees (plus the growth with time): its
+    /// position rests on few detections, and the detector's boxes on a vehicle jitter
+    /// by a few degrees from frame to frame.
+    pub tentative_gate_deg: f64,
     /// A track unseen this long is dropped, s.
     pub max_coast_s: f64,
     /// Detections larger than this fraction of the frame are ignored.
@@ -313,6 +320,8 @@ impl Default for TrackerParams {
             border_px: 2,
             confirm_hits: 4,
             max_misses: 8,
+            tentative_max_misses: 2,
+            tentative_gate_deg: 3.0,
             max_coast_s: 1.5,
             max_area_fraction: 0.2,
         }
@@ -336,6 +345,12 @@ impl TrackerParams {
             "gate_growth_deg_s",
             self.gate_growth_deg_s,
             "must be >= 0",
+        )?;
+        check(
+            self.tentative_gate_deg > 0.0 && self.tentative_gate_deg < 90.0,
+            "tentative_gate_deg",
+            self.tentative_gate_deg,
+            "must be in (0, 90)",
         )?;
         check(
             self.alpha > 0.0 && self.alpha <= 1.0,
@@ -460,8 +475,12 @@ impl Tracker {
         self.pairs.clear();
         for (i, k) in self.tracks.iter().enumerate() {
             let (az, tilt) = k.predict(t);
-            let gate =
-                (p.gate_deg + p.gate_growth_deg_s * (t - k.last_seen_s).max(0.0)).to_radians();
+            let base = if k.confirmed {
+                p.gate_deg
+            } else {
+                p.tentative_gate_deg
+            };
+            let gate = (base + p.gate_growth_deg_s * (t - k.last_seen_s).max(0.0)).to_radians();
             for (j, o) in d.objects.iter().enumerate() {
                 let dist = wrap_angle(o.az_rad - az).hypot(o.tilt_rad - tilt);
                 if dist <= gate {
@@ -523,9 +542,9 @@ impl Tracker {
             }
             k.confidence = k.hits as f32 / (k.hits + k.misses) as f32;
         }
-        let max_misses = p.max_misses;
+        let (max_misses, tentative) = (p.max_misses, p.tentative_max_misses);
         self.tracks.retain(|k| {
-            let limit = if k.confirmed { max_misses } else { 2 };
+            let limit = if k.confirmed { max_misses } else { tentative };
             k.misses <= limit && t - k.last_seen_s <= p.max_coast_s
         });
         for (j, o) in d.objects.iter().enumerate() {
