@@ -560,6 +560,33 @@ mod tests {
     }
 
     #[test]
+    fn a_tentative_track_in_view_extends_the_dwell() {
+        let params = EngageParams {
+            dwell_extend_s: 0.3,
+            ..Default::default()
+        };
+        let fix = params.fixation(0);
+        let mut e = Engager::new(params).unwrap();
+        let at = Pointing {
+            head_rad: (fix, 0.0),
+            yaw_rad: 0.0,
+        };
+        e.command(EngageCommand::search(), 0.0, &at);
+        let tentative = |t: f64| TrackSet {
+            time_s: t,
+            tracks: vec![Track {
+                confirmed: false,
+                ..track(3, fix + 0.05, t, 2)
+            }],
+        };
+        e.update(0.1, &tentative(0.1), &at);
+        e.update(0.6, &tentative(0.6), &at);
+        assert_eq!(e.state().scan_index, 0, "still dwelling");
+        e.update(0.9, &tentative(0.9), &at);
+        assert_eq!(e.state().scan_index, 1, "moved on after the extension");
+    }
+
+    #[test]
     fn scans_acquires_tracks_loses_and_gives_up() {
         let mut e = Engager::new(EngageParams::default()).unwrap();
         let mut at = Pointing::default();

@@ -626,6 +626,24 @@ mod tests {
     }
 
     #[test]
+    fn a_target_seen_every_fourth_frame_is_confirmed_only_with_a_lenient_miss_limit() {
+        let run = |tentative_max_misses| {
+            let mut tr = Tracker::new(TrackerParams {
+                tentative_max_misses,
+                ..Default::default()
+            })
+            .unwrap();
+            for k in 0..16 {
+                let az: &[f64] = if k % 4 == 0 { &[0.1] } else { &[] };
+                tr.update(&set(k as f64 * 0.05, az));
+            }
+            tr.tracks().iter().any(|t| t.confirmed)
+        };
+        assert!(!run(2));
+        assert!(run(3));
+    }
+
+    #[test]
     fn detections_centred_above_the_horizon_make_no_track() {
         let mut tr = Tracker::new(TrackerParams::default()).unwrap();
         for k in 0..8 {
