@@ -63,6 +63,17 @@ fn cpu_ms_per_frame(frames: &[Image<u8>], mut f: impl FnMut(&Image<u8>)) -> Opti
     Some(per_frame[7] / 1e6)
 }
 
+/// Whether the command line's filter (the first argument not starting with `-`, as
+/// criterion reads it) selects `name`; no filter selects everything. The CPU-time
+/// figures are printed only for selected benchmarks, so
+/// `cargo bench -p rcs-vision --bench stabilize -- 256x256` runs that size alone.
+fn selected(name: &str) -> bool {
+    std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .is_none_or(|f| name.contains(&f))
+}
+
 fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
     let (w, h) = frames[0].size();
     let mut stab = Stabilizer::new(StabilizeParams::default()).unwrap();
@@ -132,11 +143,17 @@ fn load_clip() -> Option<Vec<Image<u8>>> {
 }
 
 fn benches(c: &mut Criterion) {
-    run(c, "stabilize_256x256", &shaken(256, 256, 16));
-    run(c, "stabilize_640x352", &shaken(640, 352, 16));
-    match load_clip() {
-        Some(frames) => run(c, "stabilize_handheld_640x352", &frames),
-        None => eprintln!("RCS_DATA handheld clip not found: skipping its benchmark"),
+    if selected("stabilize_256x256") {
+        run(c, "stabilize_256x256", &shaken(256, 256, 16));
+    }
+    if selected("stabilize_640x352") {
+        run(c, "stabilize_640x352", &shaken(640, 352, 16));
+    }
+    if selected("stabilize_handheld_640x352") {
+        match load_clip() {
+            Some(frames) => run(c, "stabilize_handheld_640x352", &frames),
+            None => eprintln!("RCS_DATA handheld clip not found: skipping its benchmark"),
+        }
     }
 }
 

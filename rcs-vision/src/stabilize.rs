@@ -440,6 +440,7 @@ impl StabilizeParams {
 /// 3x3 binomial smoothing ((1 2 1) x (1 2 1) / 16) of an 8-bit image, replicated
 /// borders. `row_tmp` is scratch (resized to the width). Vertical pass first, into one
 /// row of sums, then the horizontal pass: both are slice-wise loops that vectorize.
+#[inline(always)]
 fn binomial3_into(src: &ImageView<'_, u8>, dst: &mut Image<u8>, row_tmp: &mut Vec<u16>) {
     let (w, h) = src.size();
     dst.resize(w, h);
@@ -475,8 +476,42 @@ fn binomial3_into(src: &ImageView<'_, u8>, dst: &mut Image<u8>, row_tmp: &mut Ve
     }
 }
 
+/// The filtered pyramid of `frame` into `levels` (binomial, then 2x2 boxes), compiled
+/// for AVX2 too and chosen at run time.
+#[allow(unsafe_code)]
+fn pyramid_into(frame: &ImageView<'_, u8>, levels: &mut [Image<u8>], row_tmp: &mut Vec<u16>) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: `pyramid_avx2` only requires AVX2, which the CPU has just been
+        // checked to support; it is the same safe code as `pyramid_generic`.
+        unsafe { pyramid_avx2(frame, levels, row_tmp) };
+        return;
+    }
+    pyramid_generic(frame, levels, row_tmp);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn pyramid_avx2(frame: &ImageView<'_, u8>, levels: &mut [Image<u8>], row_tmp: &mut Vec<u16>) {
+    pyramid_generic(frame, levels, row_tmp);
+}
+
+#[inline(always)]
+fn pyramid_generic(frame: &ImageView<'_, u8>, levels: &mut [Image<u8>], row_tmp: &mut Vec<u16>) {
+    let Some((first, rest)) = levels.split_first_mut() else {
+        return;
+    };
+    binomial3_into(frame, first, row_tmp);
+    let mut below = &*first;
+    for level in rest {
+        box_down2_into(below, level);
+        below = level;
+    }
+}
+
 /// 2x2 box average into `dst` of size `(w/2, h/2)` (rounded down). Pixel i of `dst`
 /// covers pixels 2i and 2i+1 of `src`: its centre is at `2i + 0.5` there.
+#[inline(always)]
 fn box_down2_into(src: &Image<u8>, dst: &mut Image<u8>) {
     let (w, h) = (src.width() / 2, src.height() / 2);
     dst.resize(w, h);
@@ -737,6 +772,8 @@ struct MatchScratch {
     /// The previous frame's search window, rows of `stride` (padded with zeros so
     /// whole blocks of shifts can be read).
     window: Vec<u8>,
+    /// Scratch of the Lucas-Kanade refinement.
+    refine: RefineScratch,
 }
 
 /// Shifts per SSD block: the accumulators of one block are one vector.
@@ -801,11 +838,166 @@ fn match_patch(
     ))
 }
 
+/// Whether the CPU has AVX2 (checked once; the answer is cached by the standard
+/// library).
+#[inline]
+pub(crate) fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// `scratch.ssd[k * nx + i]`: the sum of squared differences between the `side`
 /// square of `cur` at `(px, py)` (top-left) and that of `prev` at `(wx + i, wy + k)`,
 /// for `i < nx`, `k < ny`; every square must lie inside its image. Integer arithmetic
-/// on 16-bit differences, blocks of [`SHIFT_LANES`] shifts that vectorize.
+/// on 16-bit differences, blocks of [`SHIFT_LANES`] shifts that vectorize; compiled
+/// for AVX2 too and chosen at run time.
+#[allow(unsafe_code)]
 fn ssd_search(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    at: (usize, usize),
+    side: usize,
+    window: (isize, isize),
+    shifts: (usize, usize),
+    scratch: &mut MatchScratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: `ssd_search_avx2` only requires AVX2, which the CPU has just been
+        // checked to support; it is the same safe code as `ssd_search_generic`.
+        unsafe { ssd_search_avx2(cur, prev, at, side, window, shifts, scratch) };
+        return;
+    }
+    ssd_search_generic(cur, prev, at, side, window, shifts, scratch);
+}
+
+/// [`ssd_search`] with AVX2 intrinsics: blocks of 16 shifts (8 when there are at
+/// most 8) in 16-bit lanes; two patch columns at a time, their differences
+/// interleaved so that one `madd` squares and adds both. Exactly
+/// [`ssd_search_generic`]'s sums (integer arithmetic, no overflow: a lane holds at
+/// most `2 * 255^2` per step and `side^2 * 255^2` in all).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+fn ssd_search_avx2(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    (px, py): (usize, usize),
+    side: usize,
+    (wx, wy): (isize, isize),
+    (nx, ny): (usize, usize),
+    scratch: &mut MatchScratch,
+) {
+    use std::arch::x86_64::*;
+    let (wx, wy) = (wx as usize, wy as usize);
+    let lanes = if nx > 8 { 16 } else { 8 };
+    let blocks = nx.div_ceil(lanes);
+    // One column more than the shifts need, so the pair loads at `i + 1` stay inside.
+    let stride = blocks * lanes + side;
+    let (cols, rows) = (nx + side - 1, ny + side - 1);
+    let MatchScratch {
+        ssd, patch, window, ..
+    } = scratch;
+    window.clear();
+    window.resize(stride * rows, 0);
+    for (j, dst) in window.chunks_exact_mut(stride).enumerate() {
+        dst[..cols].copy_from_slice(&prev.row(wy + j)[wx..wx + cols]);
+    }
+    patch.clear();
+    for j in 0..side {
+        patch.extend(cur.row(py + j)[px..px + side].iter().map(|&v| v as i16));
+    }
+    ssd.clear();
+    ssd.resize(nx * ny, 0);
+    let pairs = side / 2;
+    for (k, out) in ssd.chunks_exact_mut(nx).enumerate() {
+        for b in 0..blocks {
+            let x0 = b * lanes;
+            let n = lanes.min(nx - x0);
+            if lanes == 16 {
+                let mut lo = _mm256_setzero_si256();
+                let mut hi = _mm256_setzero_si256();
+                for (j, prow) in patch.chunks_exact(side).enumerate() {
+                    let base = (k + j) * stride + x0;
+                    let wrow = &window[base..base + side + 16];
+                    let load = |i: usize| {
+                        let w = &wrow[i..i + 16];
+                        // SAFETY: `w` holds the 16 bytes read.
+                        _mm256_cvtepu8_epi16(unsafe { _mm_loadu_si128(w.as_ptr().cast()) })
+                    };
+                    let diff = |i: usize| _mm256_sub_epi16(_mm256_set1_epi16(prow[i]), load(i));
+                    for q in 0..pairs {
+                        let (d0, d1) = (diff(2 * q), diff(2 * q + 1));
+                        let (a, c) = (_mm256_unpacklo_epi16(d0, d1), _mm256_unpackhi_epi16(d0, d1));
+                        lo = _mm256_add_epi32(lo, _mm256_madd_epi16(a, a));
+                        hi = _mm256_add_epi32(hi, _mm256_madd_epi16(c, c));
+                    }
+                    if side % 2 == 1 {
+                        let (d0, d1) = (diff(side - 1), _mm256_setzero_si256());
+                        let (a, c) = (_mm256_unpacklo_epi16(d0, d1), _mm256_unpackhi_epi16(d0, d1));
+                        lo = _mm256_add_epi32(lo, _mm256_madd_epi16(a, a));
+                        hi = _mm256_add_epi32(hi, _mm256_madd_epi16(c, c));
+                    }
+                }
+                let (mut l, mut h) = ([0i32; 8], [0i32; 8]);
+                // SAFETY: each array holds the 32 bytes stored.
+                unsafe {
+                    _mm256_storeu_si256(l.as_mut_ptr().cast(), lo);
+                    _mm256_storeu_si256(h.as_mut_ptr().cast(), hi);
+                }
+                // The unpacks work within 128-bit halves: `lo` holds shifts 0-3 and
+                // 8-11, `hi` shifts 4-7 and 12-15.
+                let all = [
+                    l[0], l[1], l[2], l[3], h[0], h[1], h[2], h[3], l[4], l[5], l[6], l[7], h[4],
+                    h[5], h[6], h[7],
+                ];
+                out[x0..x0 + n].copy_from_slice(&all[..n]);
+            } else {
+                let mut lo = _mm_setzero_si128();
+                let mut hi = _mm_setzero_si128();
+                for (j, prow) in patch.chunks_exact(side).enumerate() {
+                    let base = (k + j) * stride + x0;
+                    let wrow = &window[base..base + side + 8];
+                    let load = |i: usize| {
+                        let w = &wrow[i..i + 8];
+                        // SAFETY: `w` holds the 8 bytes read.
+                        _mm_cvtepu8_epi16(unsafe { _mm_loadl_epi64(w.as_ptr().cast()) })
+                    };
+                    let diff = |i: usize| _mm_sub_epi16(_mm_set1_epi16(prow[i]), load(i));
+                    for q in 0..pairs {
+                        let (d0, d1) = (diff(2 * q), diff(2 * q + 1));
+                        let (a, c) = (_mm_unpacklo_epi16(d0, d1), _mm_unpackhi_epi16(d0, d1));
+                        lo = _mm_add_epi32(lo, _mm_madd_epi16(a, a));
+                        hi = _mm_add_epi32(hi, _mm_madd_epi16(c, c));
+                    }
+                    if side % 2 == 1 {
+                        let (d0, d1) = (diff(side - 1), _mm_setzero_si128());
+                        let (a, c) = (_mm_unpacklo_epi16(d0, d1), _mm_unpackhi_epi16(d0, d1));
+                        lo = _mm_add_epi32(lo, _mm_madd_epi16(a, a));
+                        hi = _mm_add_epi32(hi, _mm_madd_epi16(c, c));
+                    }
+                }
+                let mut all = [0i32; 8];
+                // SAFETY: `all` holds the 32 bytes stored.
+                unsafe {
+                    _mm_storeu_si128(all.as_mut_ptr().cast(), lo);
+                    _mm_storeu_si128(all.as_mut_ptr().add(4).cast(), hi);
+                }
+                out[x0..x0 + n].copy_from_slice(&all[..n]);
+            }
+        }
+    }
+}
+
+/// [`ssd_search`] in the baseline instruction set.
+#[inline(always)]
+fn ssd_search_generic(
     cur: &Image<u8>,
     prev: &Image<u8>,
     (px, py): (usize, usize),
@@ -818,7 +1010,9 @@ fn ssd_search(
     let blocks = nx.div_ceil(SHIFT_LANES);
     let stride = blocks * SHIFT_LANES + side - 1;
     let (cols, rows) = (nx + side - 1, ny + side - 1);
-    let MatchScratch { ssd, patch, window } = scratch;
+    let MatchScratch {
+        ssd, patch, window, ..
+    } = scratch;
     window.clear();
     window.resize(stride * rows, 0);
     for (j, dst) in window.chunks_exact_mut(stride).enumerate() {
@@ -853,13 +1047,168 @@ fn ssd_search(
     }
 }
 
+/// Scratch of [`refine_match`]: the template and its gradients, row-major
+/// `side * side`, and per-column accumulators.
+#[derive(Debug, Default)]
+struct RefineScratch {
+    tpl: Vec<f32>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    acc: Vec<f32>,
+}
+
+/// Refines the match of the `2r+1` patch of `cur` centred at `c` found at `p` in
+/// `prev` by inverse-compositional Lucas-Kanade steps (translation only): the
+/// template's gradients are central differences of `cur`, computed once with the
+/// Hessian; each step samples the previous frame bilinearly (one set of weights for
+/// the whole patch). Keeps `p` when the patch's gradients are degenerate, a window
+/// leaves its image, or the refinement moves more than a pixel. Compiled for AVX2 too
+/// and chosen at run time.
+#[allow(unsafe_code)]
+fn refine_match(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    c: (usize, usize),
+    p: (f64, f64),
+    r: usize,
+    iterations: usize,
+    scratch: &mut RefineScratch,
+) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: `refine_match_avx2` only requires AVX2, which the CPU has just been
+        // checked to support; it is the same safe code as `refine_match_generic`.
+        return unsafe { refine_match_avx2(cur, prev, c, p, r, iterations, scratch) };
+    }
+    refine_match_generic(cur, prev, c, p, r, iterations, scratch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn refine_match_avx2(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    c: (usize, usize),
+    p: (f64, f64),
+    r: usize,
+    iterations: usize,
+    scratch: &mut RefineScratch,
+) -> (f64, f64) {
+    refine_match_generic(cur, prev, c, p, r, iterations, scratch)
+}
+
+/// [`refine_match`] in the baseline instruction set.
+#[inline(always)]
+fn refine_match_generic(
+    cur: &Image<u8>,
+    prev: &Image<u8>,
+    (cx, cy): (usize, usize),
+    (px, py): (f64, f64),
+    r: usize,
+    iterations: usize,
+    scratch: &mut RefineScratch,
+) -> (f64, f64) {
+    let (w, h) = cur.size();
+    if cx < r + 1 || cy < r + 1 || cx + r + 1 >= w || cy + r + 1 >= h {
+        return (px, py);
+    }
+    let side = 2 * r + 1;
+    let RefineScratch { tpl, gx, gy, acc } = scratch;
+    tpl.clear();
+    gx.clear();
+    gy.clear();
+    let x0 = cx - r;
+    for j in cy - r..=cy + r {
+        let (ra, rc, rb) = (cur.row(j - 1), cur.row(j), cur.row(j + 1));
+        tpl.extend(rc[x0..x0 + side].iter().map(|&v| v as f32));
+        let (right, left) = (&rc[x0 + 1..x0 + side + 1], &rc[x0 - 1..x0 + side - 1]);
+        gx.extend(
+            right
+                .iter()
+                .zip(left)
+                .map(|(&a, &b)| 0.5 * (a as f32 - b as f32)),
+        );
+        let (below, above) = (&rb[x0..x0 + side], &ra[x0..x0 + side]);
+        gy.extend(
+            below
+                .iter()
+                .zip(above)
+                .map(|(&a, &b)| 0.5 * (a as f32 - b as f32)),
+        );
+    }
+    let (mut hxx, mut hxy, mut hyy) = (0.0f64, 0.0f64, 0.0f64);
+    for (&a, &b) in gx.iter().zip(gy.iter()) {
+        let (a, b) = (a as f64, b as f64);
+        hxx += a * a;
+        hxy += a * b;
+        hyy += b * b;
+    }
+    let det = hxx * hyy - hxy * hxy;
+    if det <= 1e-6 * (hxx + hyy).powi(2) || det <= 0.0 {
+        return (px, py);
+    }
+    let (pw, ph) = (prev.width() as f64, prev.height() as f64);
+    let rf = r as f64;
+    acc.resize(2 * side, 0.0);
+    let (mut x, mut y) = (px, py);
+    for _ in 0..iterations {
+        // The window's top-left sample and its (shared) bilinear weights.
+        let (wx0, wy0) = (x - rf, y - rf);
+        if wx0 < 0.0 || wy0 < 0.0 || wx0 + 2.0 * rf + 1.0 >= pw || wy0 + 2.0 * rf + 1.0 >= ph {
+            return (px, py);
+        }
+        let (xi, yi) = (wx0.floor() as usize, wy0.floor() as usize);
+        let (fx, fy) = ((wx0 - xi as f64) as f32, (wy0 - yi as f64) as f32);
+        let (w00, w01, w10, w11) = (
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        );
+        acc.fill(0.0);
+        let (ax, ay) = acc.split_at_mut(side);
+        for j in 0..side {
+            let s0 = &prev.row(yi + j)[xi..xi + side + 1];
+            let s1 = &prev.row(yi + j + 1)[xi..xi + side + 1];
+            let rows = j * side..(j + 1) * side;
+            let (t, gxr, gyr) = (&tpl[rows.clone()], &gx[rows.clone()], &gy[rows]);
+            for i in 0..side {
+                let v = w00 * s0[i] as f32
+                    + w01 * s0[i + 1] as f32
+                    + w10 * s1[i] as f32
+                    + w11 * s1[i + 1] as f32;
+                let e = v - t[i];
+                ax[i] += gxr[i] * e;
+                ay[i] += gyr[i] * e;
+            }
+        }
+        let bx: f64 = ax.iter().map(|&v| v as f64).sum();
+        let by: f64 = ay.iter().map(|&v| v as f64).sum();
+        let dx = (hyy * bx - hxy * by) / det;
+        let dy = (hxx * by - hxy * bx) / det;
+        x -= dx;
+        y -= dy;
+        if (x - px).abs() > 1.0 || (y - py).abs() > 1.0 || !x.is_finite() || !y.is_finite() {
+            return (px, py);
+        }
+        if dx * dx + dy * dy < 1e-6 {
+            break;
+        }
+    }
+    (x, y)
+}
+
+/// The first implementation of [`refine_match`] (gradients recomputed on every
+/// step, f64 throughout), kept as the tests' reference.
+///
 /// Refines the match of the `2r+1` patch of `cur` centred at `c` found at `p` in
 /// `prev` by inverse-compositional Lucas-Kanade steps (translation only): the
 /// template's gradients are central differences of `cur`, the previous frame is
 /// sampled bilinearly (one set of weights for the whole patch). Keeps `p` when the
 /// patch's gradients are degenerate, a window leaves its image, or the refinement
 /// moves more than a pixel.
-fn refine_match(
+#[cfg(test)]
+fn refine_match_reference(
     cur: &Image<u8>,
     prev: &Image<u8>,
     (cx, cy): (usize, usize),
@@ -1142,15 +1491,32 @@ impl MotionEstimator {
     }
 
     fn build_pyramid(&mut self, frame: &ImageView<'_, u8>) {
-        binomial3_into(frame, &mut self.cur[0], &mut self.row_tmp);
-        for l in 1..=self.top {
-            let (lower, upper) = self.cur.split_at_mut(l);
-            box_down2_into(&lower[l - 1], &mut upper[0]);
-        }
+        pyramid_into(frame, &mut self.cur[..=self.top], &mut self.row_tmp);
     }
 
-    /// 5x5 structure-tensor minimum eigenvalue on the top level, maxima per cell.
+    /// 5x5 structure-tensor minimum eigenvalue on the top level, maxima per cell
+    /// ([`MotionEstimator::detect_generic`], compiled for AVX2 too and chosen at run
+    /// time).
+    #[allow(unsafe_code)]
     fn detect(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: `detect_avx2` only requires AVX2, which the CPU has just been
+            // checked to support; it is the same safe code as `detect_generic`.
+            unsafe { self.detect_avx2() };
+            return;
+        }
+        self.detect_generic();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn detect_avx2(&mut self) {
+        self.detect_generic();
+    }
+
+    #[inline(always)]
+    fn detect_generic(&mut self) {
         let p = &self.params;
         let img = &self.cur[self.top];
         let (w, h) = img.size();
@@ -1275,7 +1641,15 @@ impl MotionEstimator {
                 match_patch(cur, prev, cx, cy, qx, qy, r, search, &mut self.scratch)
             {
                 let (mx, my) = if level == 0 && refine > 0 {
-                    refine_match(cur, prev, (cx, cy), (mx, my), r, refine)
+                    refine_match(
+                        cur,
+                        prev,
+                        (cx, cy),
+                        (mx, my),
+                        r,
+                        refine,
+                        &mut self.scratch.refine,
+                    )
                 } else {
                     (mx, my)
                 };
@@ -1350,6 +1724,7 @@ impl MotionEstimator {
 
 /// 5x5 box sum in place (zero outside), separable: horizontal into `tmp`, vertical
 /// back; slice-wise sums that vectorize.
+#[inline(always)]
 fn box5_in_place(img: &mut Image<i32>, tmp: &mut Image<i32>) {
     let (w, h) = img.size();
     tmp.resize(w, h);
@@ -1883,6 +2258,9 @@ mod tests {
             warp_similarity_into(&src.view(), &m, &mut fast.view_mut(), 7);
             warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7);
             assert_eq!(fast, slow, "case {case}: {m:?} {sw}x{sh} -> {dw}x{dh}");
+            // The baseline build of the same code (the dispatch above may take AVX2).
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7);
+            assert_eq!(fast, slow, "generic, case {case}");
         }
     }
 
@@ -1957,6 +2335,50 @@ mod tests {
                     }
                     assert_eq!(scratch.ssd[k * nx + i], s, "side {side} shift {i},{k}");
                 }
+            }
+            // The baseline build of the same code (the dispatch above may take AVX2).
+            let fast = scratch.ssd.clone();
+            ssd_search_generic(
+                &cur,
+                &prev,
+                (px, py),
+                side,
+                (wx, wy),
+                (nx, ny),
+                &mut scratch,
+            );
+            assert_eq!(scratch.ssd, fast, "generic, side {side}");
+        }
+    }
+
+    #[test]
+    fn refine_match_agrees_with_its_reference() {
+        // A smooth texture shifted by a subpixel amount: the refinement converges, and
+        // the single-precision version with precomputed gradients gives the reference's
+        // answer.
+        let tex = crate::synthetic::Texture::standard(7);
+        let cur = Image::from_fn(80, 64, |x, y| tex.sample(x as f64, y as f64) as u8);
+        let prev = Image::from_fn(80, 64, |x, y| {
+            tex.sample(x as f64 - 0.37, y as f64 + 0.21) as u8
+        });
+        let mut scratch = RefineScratch::default();
+        let mut rng = SplitMix64::new(4);
+        for _ in 0..40 {
+            let (cx, cy) = (
+                8 + (rng.next_u64() % 64) as usize,
+                8 + (rng.next_u64() % 48) as usize,
+            );
+            let start = (
+                cx as f64 + 0.37 + rng.uniform(-0.4, 0.4),
+                cy as f64 - 0.21 + rng.uniform(-0.4, 0.4),
+            );
+            for (r, it) in [(5, 1), (5, 2), (3, 4)] {
+                let want = refine_match_reference(&cur, &prev, (cx, cy), start, r, it);
+                let got = refine_match(&cur, &prev, (cx, cy), start, r, it, &mut scratch);
+                assert!(
+                    (got.0 - want.0).abs() < 1e-3 && (got.1 - want.1).abs() < 1e-3,
+                    "at {cx},{cy} r {r} it {it}: {got:?} vs {want:?}"
+                );
             }
         }
     }

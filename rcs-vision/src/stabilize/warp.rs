@@ -18,10 +18,42 @@ struct Setup {
     m: Similarity,
     ax: i64,
     ay: i64,
+    /// Change of the x and y fractions per pixel within a run, and their reciprocals.
+    dgx: i64,
+    dgy: i64,
+    inv_dgx: f64,
+    inv_dgy: f64,
+    /// `dgx * i` and `dgy * i` for the lanes of a block (wrapping 16-bit).
+    ox: [u16; LANES],
+    oy: [u16; LANES],
 }
 
 impl Setup {
     /// The row's fixed-point source position at x = 0.
+    fn new(m: &Similarity) -> Self {
+        let ax = (m.a * ONE).round() as i64;
+        let ay = (m.b * ONE).round() as i64;
+        let (dgx, dgy) = (ax - 65536, ay);
+        let inv = |d: i64| if d == 0 { 0.0 } else { 1.0 / d as f64 };
+        let mut ox = [0u16; LANES];
+        let mut oy = [0u16; LANES];
+        for i in 0..LANES {
+            ox[i] = dgx.wrapping_mul(i as i64) as u16;
+            oy[i] = dgy.wrapping_mul(i as i64) as u16;
+        }
+        Self {
+            m: *m,
+            ax,
+            ay,
+            dgx,
+            dgy,
+            inv_dgx: inv(dgx),
+            inv_dgy: inv(dgy),
+            ox,
+            oy,
+        }
+    }
+
     fn row_start(&self, y: usize) -> (i64, i64) {
         let (x0, y0) = self.m.apply(0.0, y as f64);
         ((x0 * ONE).round() as i64, (y0 * ONE).round() as i64)
@@ -58,8 +90,34 @@ fn clip_range(
     (xa, xb)
 }
 
-/// Bilinear warp (see [`super::warp_similarity_into`]).
+/// Bilinear warp (see [`super::warp_similarity_into`]): [`warp_generic`], compiled
+/// for AVX2 too and chosen at run time.
+#[allow(unsafe_code)]
 pub(super) fn warp_fast(
+    src: &ImageView<'_, u8>,
+    m: &Similarity,
+    dst: &mut ImageViewMut<'_, u8>,
+    fill: u8,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if super::has_avx2() {
+        // SAFETY: `warp_avx2` only requires AVX2, which the CPU has just been checked
+        // to support; it is the same safe code as `warp_generic`.
+        unsafe { warp_avx2(src, m, dst, fill) };
+        return;
+    }
+    warp_generic(src, m, dst, fill);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn warp_avx2(src: &ImageView<'_, u8>, m: &Similarity, dst: &mut ImageViewMut<'_, u8>, fill: u8) {
+    warp_generic(src, m, dst, fill);
+}
+
+/// [`warp_fast`] in the baseline instruction set.
+#[inline(always)]
+pub(super) fn warp_generic(
     src: &ImageView<'_, u8>,
     m: &Similarity,
     dst: &mut ImageViewMut<'_, u8>,
@@ -74,11 +132,7 @@ pub(super) fn warp_fast(
         dst.fill(fill);
         return;
     }
-    let s = Setup {
-        m: *m,
-        ax: (m.a * ONE).round() as i64,
-        ay: (m.b * ONE).round() as i64,
-    };
+    let s = Setup::new(m);
     // The fast path needs all four neighbours inside; a sample is taken at all when
     // the position is within half a pixel of the image.
     let fast_x = (0, ((sw - 1) as i64) << 16);
@@ -149,12 +203,33 @@ pub(super) fn warp_fast(
     }
 }
 
+/// Pixels from fraction `g` (in `[0, 65536)`) while `g + d * i` stays in
+/// `[0, 65536)`: the largest such `i`, plus one. `inv` is `1 / d`; the quotient it
+/// gives is corrected to the exact one (no integer division per run).
+#[inline(always)]
+fn run_steps(g: i64, d: i64, inv: f64) -> usize {
+    if d == 0 {
+        return usize::MAX;
+    }
+    // The largest t >= 0 with 0 <= g + d t <= 65535.
+    let room = if d > 0 { 65535 - g } else { g };
+    let mut t = (room as f64 * inv.abs()) as i64;
+    let ad = d.abs();
+    while t > 0 && ad * t > room {
+        t -= 1;
+    }
+    while ad * (t + 1) <= room {
+        t += 1;
+    }
+    t as usize + 1
+}
+
 /// The fast part of a row: `out[k]` is output pixel `x0 + k`, every source position
 /// has its four neighbours inside the image.
+#[inline(always)]
 fn fast_row(src: &ImageView<'_, u8>, s: &Setup, (fx0, fy0): (i64, i64), out: &mut [u8], x0: usize) {
     let n = out.len();
-    let dgx = s.ax - 65536; // change of the x fraction per pixel within a run
-    let dgy = s.ay;
+    let (dgx, dgy) = (s.dgx, s.dgy);
     let mut k = 0usize;
     while k < n {
         let x = (x0 + k) as i64;
@@ -164,14 +239,9 @@ fn fast_row(src: &ImageView<'_, u8>, s: &Setup, (fx0, fy0): (i64, i64), out: &mu
         let gx = fx & 0xffff;
         let gy = fy & 0xffff;
         // Pixels while the fractions stay in [0, 1): the run's length.
-        let steps = |g: i64, d: i64| -> usize {
-            match d {
-                0 => usize::MAX,
-                d if d > 0 => ((65535 - g) / d) as usize + 1,
-                d => (g / -d) as usize + 1,
-            }
-        };
-        let len = steps(gx, dgx).min(steps(gy, dgy)).min(n - k);
+        let len = run_steps(gx, dgx, s.inv_dgx)
+            .min(run_steps(gy, dgy, s.inv_dgy))
+            .min(n - k);
         let (r0, r1) = (src.row(yi), src.row(yi + 1));
         let run = &mut out[k..k + len];
         let top = &r0[xi..xi + len + 1];
@@ -184,6 +254,7 @@ fn fast_row(src: &ImageView<'_, u8>, s: &Setup, (fx0, fy0): (i64, i64), out: &mu
                 run,
                 (gx as i32, dgx as i32),
                 (gy as i32, dgy as i32),
+                (&s.ox, &s.oy),
             );
         } else {
             for (i, o) in run.iter_mut().enumerate() {
@@ -207,12 +278,17 @@ fn bilinear(a: u8, b: u8, c: u8, d: u8, wx: u32, wy: u32) -> u8 {
 /// [`bilinear`] in 16-bit arithmetic (for 16-bit vector lanes): the vertical step is
 /// split into the high and low bytes of the horizontal results, `v = 256 h + l`, so
 /// that no intermediate exceeds 16 bits; the result is exactly [`bilinear`]'s.
+///
+/// Each blend `p (256 - w) + q w` is computed as `256 p + (q - p) w` in wrapping
+/// 16-bit arithmetic (one multiplication): the true value lies in `[0, 65536)`, so
+/// the wrapped one equals it.
 #[inline(always)]
 fn bilinear16(a: u8, b: u8, c: u8, d: u8, wx: u16, wy: u16) -> u8 {
-    let top = a as u16 * (256 - wx) + b as u16 * wx;
-    let bot = c as u16 * (256 - wx) + d as u16 * wx;
-    let hi = (top >> 8) * (256 - wy) + (bot >> 8) * wy;
-    let lo = (top & 255) * (256 - wy) + (bot & 255) * wy;
+    let blend = |p: u16, q: u16, w: u16| (p << 8).wrapping_add(q.wrapping_sub(p).wrapping_mul(w));
+    let top = blend(a as u16, b as u16, wx);
+    let bot = blend(c as u16, d as u16, wx);
+    let hi = blend(top >> 8, bot >> 8, wy);
+    let lo = blend(top & 255, bot & 255, wy);
     // (256 hi + lo + 32768) >> 16, and the sum below stays under 65536 because the
     // result is at most 255.
     ((hi + (lo >> 8) + 128) >> 8) as u8
@@ -221,20 +297,16 @@ fn bilinear16(a: u8, b: u8, c: u8, d: u8, wx: u16, wy: u16) -> u8 {
 /// A run of at least [`LANES`] pixels in blocks; the last block overlaps the one
 /// before it (recomputing a few pixels identically). The fractions stay in
 /// `[0, 65536)` over the run, so they are exact in wrapping 16-bit arithmetic.
+#[inline(always)]
 fn run_blocks(
     top: &[u8],
     bot: &[u8],
     out: &mut [u8],
     (gx, dgx): (i32, i32),
     (gy, dgy): (i32, i32),
+    (ox, oy): (&[u16; LANES], &[u16; LANES]),
 ) {
     let n = out.len();
-    let mut ox = [0u16; LANES];
-    let mut oy = [0u16; LANES];
-    for i in 0..LANES {
-        ox[i] = (dgx * i as i32) as u16;
-        oy[i] = (dgy * i as i32) as u16;
-    }
     let mut k = 0;
     loop {
         let start = k.min(n - LANES);
@@ -327,6 +399,27 @@ pub(super) fn warp_reference(
 mod tests {
     use super::*;
     use crate::synthetic::SplitMix64;
+
+    #[test]
+    fn run_steps_is_the_integer_quotient() {
+        let mut rng = SplitMix64::new(8);
+        for k in 0..20000 {
+            let g = (rng.next_u64() % 65536) as i64;
+            let d = match k % 4 {
+                0 => (rng.next_u64() % 65536) as i64 - 32768,
+                1 => (rng.next_u64() % 600) as i64 - 300,
+                2 => (rng.next_u64() % 400_000) as i64 - 200_000,
+                _ => [1, -1, 65535, -65535, 65536, -65536, 2, -2][k / 4 % 8],
+            };
+            let inv = if d == 0 { 0.0 } else { 1.0 / d as f64 };
+            let want = match d {
+                0 => usize::MAX,
+                d if d > 0 => ((65535 - g) / d) as usize + 1,
+                d => (g / -d) as usize + 1,
+            };
+            assert_eq!(run_steps(g, d, inv), want, "g {g} d {d}");
+        }
+    }
 
     #[test]
     fn sixteen_bit_bilinear_is_exact() {

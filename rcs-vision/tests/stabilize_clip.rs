@@ -1,0 +1,83 @@
+//! The stabilizer on the handheld clip under `RCS_DATA` (skipped when absent): lock
+//! mode must raise the inter-frame fidelity well above the input's.
+//!
+//! It doubles as a sweep for development: `STAB_DIRS` (colon-separated frame folders,
+//! default the clip) and `STAB_CONFIGS` (configurations separated by `;`, each a
+//! comma-separated list of `KEY=VALUE`, default `smoothing=lock`) print the ITF of
+//! every configuration on every folder:
+//!
+//! `STAB_CONFIGS='smoothing=lock;smoothing=lock,strips=16' cargo test --release -p
+//! rcs-vision --test stabilize_clip -- --nocapture`
+
+use rcs_vision::image::Image;
+use rcs_vision::io::{list_sequence, load_gray};
+use rcs_vision::stabilize::{StabilizeParams, Stabilizer, itf_psnr};
+use std::path::PathBuf;
+
+fn load(dir: &PathBuf) -> Vec<Image<u8>> {
+    let paths = list_sequence(std::slice::from_ref(dir)).expect("frames");
+    paths.iter().map(|p| load_gray(p).expect("frame")).collect()
+}
+
+/// ITF in and out (central 70%) and the number of re-anchored frames.
+fn run(frames: &[Image<u8>], params: &StabilizeParams) -> (f64, f64, usize) {
+    let (w, h) = frames[0].size();
+    let mut stab = Stabilizer::new(params.clone()).expect("params");
+    let mut outs: Vec<Image<u8>> = vec![Image::new(w, h); frames.len()];
+    let mut out = Image::new(w, h);
+    let mut lost = 0;
+    let mut keep = |r: rcs_vision::stabilize::StabilizedFrame, out: &Image<u8>| {
+        lost += usize::from(r.quality == rcs_vision::stabilize::Quality::Lost);
+        outs[r.index as usize] = out.clone();
+    };
+    for f in frames {
+        if let Some(r) = stab.process(&f.view(), &mut out.view_mut()).expect("frame") {
+            keep(r, &out);
+        }
+    }
+    while let Some(r) = stab.finish(&mut out.view_mut()).expect("finish") {
+        keep(r, &out);
+    }
+    let views: Vec<_> = frames.iter().map(|f| f.view()).collect();
+    let itf_in = itf_psnr(&views, 0.7).expect("itf");
+    let views: Vec<_> = outs.iter().map(|f| f.view()).collect();
+    let itf_out = itf_psnr(&views, 0.7).expect("itf");
+    (itf_in, itf_out, lost)
+}
+
+#[test]
+fn lock_mode_stabilizes_the_handheld_clip() {
+    let Ok(root) = std::env::var("RCS_DATA") else {
+        eprintln!("RCS_DATA not set: skipping the handheld clip test");
+        return;
+    };
+    let clip = PathBuf::from(root).join("video/handheld_shaky/frames_gray");
+    if !clip.is_dir() {
+        eprintln!("{} not found: skipping", clip.display());
+        return;
+    }
+    let dirs: Vec<PathBuf> = std::env::var("STAB_DIRS")
+        .map(|s| s.split(':').map(PathBuf::from).collect())
+        .unwrap_or_else(|_| vec![clip.clone()]);
+    let configs = std::env::var("STAB_CONFIGS").unwrap_or_else(|_| "smoothing=lock".into());
+    for dir in &dirs {
+        let frames = load(dir);
+        for config in configs.split(';') {
+            let mut p = StabilizeParams::default();
+            for kv in config.split(',').filter(|s| !s.is_empty()) {
+                let (k, v) = kv.split_once('=').expect("KEY=VALUE");
+                p.set(k, v).expect("parameter");
+            }
+            let (itf_in, itf_out, lost) = run(&frames, &p);
+            println!(
+                "{}: [{config}] itf {itf_in:.3} -> {itf_out:.3} dB, {lost} lost",
+                dir.display()
+            );
+            if *dir == clip && config == "smoothing=lock" {
+                // The input is about 26.7 dB; a good similarity stabilizer gets above 36.
+                assert!(itf_out > itf_in + 8.0, "itf {itf_in} -> {itf_out}");
+                assert_eq!(lost, 0);
+            }
+        }
+    }
+}
