@@ -6,7 +6,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::image::Image;
 use rcs_vision::stabilize::{
-    MotionEstimator, Similarity, StabilizeParams, Stabilizer, warp_similarity_into,
+    MotionEstimator, Similarity, Smoothing, StabilizeParams, Stabilizer, warp_similarity_into,
 };
 use rcs_vision::synthetic::{SplitMix64, Texture};
 use std::hint::black_box;
@@ -74,9 +74,9 @@ fn selected(name: &str) -> bool {
         .is_none_or(|f| name.contains(&f))
 }
 
-fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
+fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>], params: StabilizeParams) {
     let (w, h) = frames[0].size();
-    let mut stab = Stabilizer::new(StabilizeParams::default()).unwrap();
+    let mut stab = Stabilizer::new(params.clone()).unwrap();
     let mut out = Image::new(w, h);
     let mut k = 0usize;
     for f in frames {
@@ -91,7 +91,7 @@ fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
             "{name}: cpu {ms:.4} ms/frame = {:.0} frames/s (median of 15 rounds)",
             1e3 / ms
         );
-        let mut est = MotionEstimator::new(StabilizeParams::default()).unwrap();
+        let mut est = MotionEstimator::new(params).unwrap();
         let reg = cpu_ms_per_frame(frames, |f| {
             black_box(est.estimate(&f.view()).unwrap());
         })
@@ -144,16 +144,42 @@ fn load_clip() -> Option<Vec<Image<u8>>> {
 
 fn benches(c: &mut Criterion) {
     if selected("stabilize_256x256") {
-        run(c, "stabilize_256x256", &shaken(256, 256, 16));
+        run(
+            c,
+            "stabilize_256x256",
+            &shaken(256, 256, 16),
+            Default::default(),
+        );
     }
     if selected("stabilize_640x352") {
-        run(c, "stabilize_640x352", &shaken(640, 352, 16));
+        run(
+            c,
+            "stabilize_640x352",
+            &shaken(640, 352, 16),
+            Default::default(),
+        );
     }
-    if selected("stabilize_handheld_640x352") {
-        match load_clip() {
-            Some(frames) => run(c, "stabilize_handheld_640x352", &frames),
-            None => eprintln!("RCS_DATA handheld clip not found: skipping its benchmark"),
-        }
+    let clip = load_clip();
+    if clip.is_none() {
+        eprintln!("RCS_DATA handheld clip not found: skipping its benchmarks");
+    }
+    if let Some(frames) = &clip
+        && selected("stabilize_handheld_640x352")
+    {
+        run(c, "stabilize_handheld_640x352", frames, Default::default());
+    }
+    // The configuration of the ITF comparison with OpenCV: lock, held borders, three
+    // direct refinement steps.
+    if let Some(frames) = &clip
+        && selected("stabilize_handheld_itf_640x352")
+    {
+        let p = StabilizeParams {
+            smoothing: Smoothing::Lock,
+            border_hold: true,
+            direct_iterations: 3,
+            ..Default::default()
+        };
+        run(c, "stabilize_handheld_itf_640x352", frames, p);
     }
 }
 

@@ -263,6 +263,25 @@ pub struct StabilizeParams {
     pub max_correction_px: f64,
     /// Seed of the RANSAC sampler (runs are deterministic).
     pub seed: u64,
+    /// Gauss-Newton steps of a direct (photometric) refinement of the frame-to-frame
+    /// similarity after the feature fit (0: off, the paper's method). Each step
+    /// minimizes the robust (Huber) sum of squared intensity differences between the
+    /// frame and the warped previous frame at pyramid level `direct_level`, which is
+    /// what the inter-frame fidelity measures; the best model seen is kept.
+    pub direct_iterations: usize,
+    /// Pyramid level of the direct refinement (0: full resolution; clamped to the
+    /// top level).
+    pub direct_level: usize,
+    /// Pixel step of the direct refinement in x and y (1: every pixel).
+    pub direct_step: usize,
+    /// Huber threshold of the direct refinement, grey levels.
+    pub direct_huber: f64,
+    /// Central fraction of the width and height the direct refinement uses (1: the
+    /// whole frame; e.g. 0.7 for the part a cropped display keeps).
+    pub direct_region: f64,
+    /// Output pixels that the warped frame does not cover keep the previous output's
+    /// value (a mosaic of the earlier frames) instead of black (false).
+    pub border_hold: bool,
 }
 
 impl Default for StabilizeParams {
@@ -289,6 +308,12 @@ impl Default for StabilizeParams {
             window_lag_frames: 8,
             max_correction_px: 0.0,
             seed: 1,
+            direct_iterations: 0,
+            direct_level: 1,
+            direct_step: 1,
+            direct_huber: 8.0,
+            direct_region: 1.0,
+            border_hold: false,
         }
     }
 }
@@ -395,6 +420,15 @@ impl StabilizeParams {
         )?;
         let mc = self.max_correction_px;
         real("max_correction_px", mc, mc >= 0.0, "must be >= 0")?;
+        let why = "must be 0..=20";
+        count("direct_iterations", self.direct_iterations, 0, 20, why)?;
+        count("direct_level", self.direct_level, 0, 5, "must be 0..=5")?;
+        count("direct_step", self.direct_step, 1, 16, "must be 1..=16")?;
+        let hu = self.direct_huber;
+        real("direct_huber", hu, hu > 0.0, "must be > 0")?;
+        let dr = self.direct_region;
+        let why = "must be in 0.1..=1";
+        real("direct_region", dr, (0.1..=1.0).contains(&dr), why)?;
         Ok(())
     }
 
@@ -429,6 +463,8 @@ impl StabilizeParams {
             levels: n, fine_search_px: n, ransac_iterations: n, inlier_threshold_px: f,
             min_inliers: n, irls_iterations: n, refine_iterations: n, fit_scale: b, smoothing: sm,
             time_constant_frames: f, window_lag_frames: n, max_correction_px: f, seed: n,
+            direct_iterations: n, direct_level: n, direct_step: n, direct_huber: f,
+            direct_region: f, border_hold: b,
         );
         self.validate()
     }
@@ -556,7 +592,7 @@ pub fn warp_similarity_into(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
 ) {
-    warp::warp_fast(src, src_from_dst, dst, fill);
+    warp::warp_fast(src, src_from_dst, dst, fill, None);
 }
 
 /// Inter-frame transformation fidelity: the mean PSNR (dB) between consecutive frames
@@ -1714,12 +1750,141 @@ impl MotionEstimator {
         if inliers < min_inliers {
             return None;
         }
+        if self.params.direct_iterations > 0 {
+            model = self.refine_direct(model);
+        }
         Some(Motion {
             prev_from_cur: model,
             matches: self.matches.len(),
             inliers,
         })
     }
+}
+
+impl MotionEstimator {
+    /// The direct refinement (`direct_iterations`): inverse-compositional Gauss-Newton
+    /// on the similarity `prev_from_cur` (full-resolution coordinates in and out) at
+    /// level `direct_level`, Huber-weighted; returns the model of least cost seen.
+    // Small dense normal equations read best with indices.
+    #[allow(clippy::needless_range_loop)]
+    fn refine_direct(&self, model: Similarity) -> Similarity {
+        let p = &self.params;
+        let level = p.direct_level.min(self.top);
+        let (cur, prev) = (&self.cur[level], &self.prev[level]);
+        let (w, h) = cur.size();
+        let step = p.direct_step;
+        let side = |n: usize| 2.max((n as f64 * (1.0 - p.direct_region) / 2.0) as usize);
+        let (mx, my) = (side(w), side(h));
+        if w <= 2 * mx + 2 || h <= 2 * my + 2 {
+            return model;
+        }
+        // Level coordinates: x_level = x_full / 2^l - (1 - 2^-l) / 2.
+        let mut m = model;
+        for _ in 0..level {
+            m = m.rescaled(0.5, -0.25);
+        }
+        // Template coordinates centred on the image, for conditioning.
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let norm = cx.max(cy);
+        let huber = p.direct_huber;
+        let (pw, ph) = ((prev.width() - 1) as f64, (prev.height() - 1) as f64);
+        let mut best = (f64::INFINITY, m);
+        for pass in 0..=p.direct_iterations {
+            let mut jtj = [[0.0f64; 4]; 4];
+            let mut jte = [0.0f64; 4];
+            let (mut cost, mut wsum) = (0.0f64, 0.0f64);
+            for y in (my..h - my).step_by(step) {
+                let (ra, rc, rb) = (cur.row(y - 1), cur.row(y), cur.row(y + 1));
+                let yn = (y as f64 - cy) / norm;
+                for x in (mx..w - mx).step_by(step) {
+                    let gx = 0.5 * (rc[x + 1] as f64 - rc[x - 1] as f64);
+                    let gy = 0.5 * (rb[x] as f64 - ra[x] as f64);
+                    let (u, v) = m.apply(x as f64, y as f64);
+                    if !(u >= 0.0 && v >= 0.0 && u < pw && v < ph) {
+                        continue;
+                    }
+                    let e = sample_u8_clamped(&prev.view(), u, v) - rc[x] as f64;
+                    let ae = e.abs();
+                    let wt = if ae <= huber { 1.0 } else { huber / ae };
+                    cost += if ae <= huber {
+                        e * e
+                    } else {
+                        huber * (2.0 * ae - huber)
+                    };
+                    wsum += 1.0;
+                    let xn = (x as f64 - cx) / norm;
+                    // The increment about the centre c: x' - c = (1 + d0 / n)(x - c)
+                    // - (d1 / n)(y - cy) + d2, y' likewise (n = norm): d/d(d0..d3).
+                    let j = [gx * xn + gy * yn, -gx * yn + gy * xn, gx, gy];
+                    for r in 0..4 {
+                        jte[r] += wt * j[r] * e;
+                        for c in r..4 {
+                            jtj[r][c] += wt * j[r] * j[c];
+                        }
+                    }
+                }
+            }
+            if wsum < 16.0 {
+                return model;
+            }
+            let cost = cost / wsum;
+            if cost < best.0 {
+                best = (cost, m);
+            }
+            if pass == p.direct_iterations {
+                break;
+            }
+            for r in 0..4 {
+                for c in 0..r {
+                    jtj[r][c] = jtj[c][r];
+                }
+            }
+            if !p.fit_scale {
+                jtj[0][0] += 1e12;
+            }
+            let Some(d) = solve4(jtj, jte) else {
+                break;
+            };
+            let (ia, ib) = (1.0 + d[0] / norm, d[1] / norm);
+            let inc = Similarity::about(ia.hypot(ib), ib.atan2(ia), d[2], d[3], cx, cy);
+            m = m.compose(&inc.inverse());
+            if !m.is_finite() {
+                break;
+            }
+        }
+        let mut out = best.1;
+        for _ in 0..level {
+            out = out.rescaled(2.0, 0.5);
+        }
+        out
+    }
+}
+
+/// Solves the symmetric 4x4 system `a x = b` by Gaussian elimination with partial
+/// pivoting; `None` when it is singular.
+#[allow(clippy::needless_range_loop)]
+fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Option<[f64; 4]> {
+    for k in 0..4 {
+        let piv = (k..4).max_by(|&i, &j| a[i][k].abs().total_cmp(&a[j][k].abs()))?;
+        if a[piv][k].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(k, piv);
+        b.swap(k, piv);
+        for i in k + 1..4 {
+            let f = a[i][k] / a[k][k];
+            for j in k..4 {
+                a[i][j] -= f * a[k][j];
+            }
+            b[i] -= f * b[k];
+        }
+    }
+    let mut x = [0.0; 4];
+    for k in (0..4).rev() {
+        let s: f64 = (k + 1..4).map(|j| a[k][j] * x[j]).sum();
+        x[k] = (b[k] - s) / a[k][k];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// 5x5 box sum in place (zero outside), separable: horizontal into `tmp`, vertical
@@ -1862,6 +2027,9 @@ pub struct Stabilizer {
     anchor: PathParams,
     path: Vec<PathEntry>,
     frames: Vec<Image<u8>>,
+    /// The last output (`border_hold`), when `has_last_out`.
+    last_out: Image<u8>,
+    has_last_out: bool,
 }
 
 impl Stabilizer {
@@ -1885,6 +2053,8 @@ impl Stabilizer {
             anchor: PathParams::default(),
             path: Vec::new(),
             frames: Vec::new(),
+            last_out: Image::new(0, 0),
+            has_last_out: false,
         })
     }
 
@@ -1912,6 +2082,7 @@ impl Stabilizer {
         self.segment = 0;
         self.raw = Similarity::IDENTITY;
         self.raw_params = PathParams::default();
+        self.has_last_out = false;
         for e in &mut self.path {
             e.index = u64::MAX;
         }
@@ -2127,7 +2298,19 @@ impl Stabilizer {
         // out_from_in = S^-1 ∘ C; the warp samples the input at in_from_out.
         let out_from_in = s.inverse().compose(&entry.raw_sim);
         let in_from_out = entry.raw_sim.inverse().compose(&s);
-        warp_similarity_into(frame, &in_from_out, out, 0);
+        if self.params.border_hold {
+            let bg = self.last_out.view();
+            let bg = (self.has_last_out && bg.size() == out.size()).then_some(&bg);
+            warp::warp_fast(frame, &in_from_out, out, 0, bg);
+            let (w, h) = out.size();
+            self.last_out.resize(w, h);
+            for y in 0..h {
+                self.last_out.row_mut(y).copy_from_slice(out.row(y));
+            }
+            self.has_last_out = true;
+        } else {
+            warp_similarity_into(frame, &in_from_out, out, 0);
+        }
         self.emitted = j + 1;
         StabilizedFrame {
             index: j,
@@ -2259,7 +2442,7 @@ mod tests {
             warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7);
             assert_eq!(fast, slow, "case {case}: {m:?} {sw}x{sh} -> {dw}x{dh}");
             // The baseline build of the same code (the dispatch above may take AVX2).
-            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7);
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None);
             assert_eq!(fast, slow, "generic, case {case}");
         }
     }
@@ -2405,5 +2588,11 @@ mod tests {
         assert!(p.set("patch_radius", "0").is_err());
         assert!(p.set("nope", "1").is_err());
         assert!(p.set("strips", "x").is_err());
+        let mut p = StabilizeParams::default();
+        p.set("border_hold", "true").unwrap();
+        assert!(p.border_hold);
+        p.set("direct_iterations", "3").unwrap();
+        assert!(p.set("direct_region", "0").is_err());
+        assert!(p.set("direct_step", "0").is_err());
     }
 }

@@ -197,3 +197,63 @@ fn bad_input_is_a_clear_error() {
         .unwrap_err();
     assert!(e.to_string().contains("too small"), "{e}");
 }
+
+#[test]
+fn direct_refinement_keeps_the_transforms_exact() {
+    let (w, h) = (256, 256);
+    let (frames, poses) = shaken(12, 8, w, h, 8.0, 2.0);
+    let p = StabilizeParams {
+        direct_iterations: 3,
+        ..Default::default()
+    };
+    let mut est = MotionEstimator::new(p).unwrap();
+    assert!(est.estimate(&frames[0].view()).unwrap().is_none());
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    for k in 1..frames.len() {
+        let m = est.estimate(&frames[k].view()).unwrap().expect("tracked");
+        let truth = poses[k - 1].inverse().compose(&poses[k]);
+        let (ex, ey) = m.prev_from_cur.apply(cx, cy);
+        let (tx, ty) = truth.apply(cx, cy);
+        assert!((ex - tx).hypot(ey - ty) < 0.1, "frame {k}");
+        let da = (m.prev_from_cur.angle() - truth.angle()).abs().to_degrees();
+        assert!(da < 0.05, "frame {k}: angle error {da} deg");
+    }
+}
+
+#[test]
+fn border_hold_fills_uncovered_pixels_from_the_previous_output() {
+    let (w, h) = (160, 128);
+    let (frames, _) = shaken(6, 8, w, h, 6.0, 1.0);
+    let run = |hold: bool| {
+        let p = StabilizeParams {
+            smoothing: Smoothing::Lock,
+            border_hold: hold,
+            ..Default::default()
+        };
+        let mut stab = Stabilizer::new(p).unwrap();
+        let mut outs = Vec::new();
+        for f in &frames {
+            let mut out = Image::new(w, h);
+            stab.process(&f.view(), &mut out.view_mut()).unwrap();
+            outs.push(out);
+        }
+        outs
+    };
+    let (black, held) = (run(false), run(true));
+    for (k, (b, o)) in black.iter().zip(&held).enumerate().skip(1) {
+        // Where the black-bordered output is covered, both agree; elsewhere the held
+        // output shows what the previous held output showed there.
+        let mut uncovered = 0;
+        for y in 0..h {
+            for x in 0..w {
+                if b.get(x, y) == 0 && o.get(x, y) != 0 {
+                    uncovered += 1;
+                    assert_eq!(o.get(x, y), held[k - 1].get(x, y), "frame {k} at {x},{y}");
+                }
+            }
+        }
+        assert!(uncovered > 0 || k > 1, "frame {k}: nothing uncovered");
+    }
+    let itf = |o: &[Image<u8>]| itf_psnr(&o.iter().map(|f| f.view()).collect::<Vec<_>>(), 1.0);
+    assert!(itf(&held).unwrap() > itf(&black).unwrap() + 1.0);
+}

@@ -4,7 +4,8 @@
 //! It doubles as a sweep for development: `STAB_DIRS` (colon-separated frame folders,
 //! default the clip) and `STAB_CONFIGS` (configurations separated by `;`, each a
 //! comma-separated list of `KEY=VALUE`, default `smoothing=lock`) print the ITF of
-//! every configuration on every folder:
+//! every configuration on every folder (`STAB_OUT=DIR` also writes the last run's
+//! frames there):
 //!
 //! `STAB_CONFIGS='smoothing=lock;smoothing=lock,strips=16' cargo test --release -p
 //! rcs-vision --test stabilize_clip -- --nocapture`
@@ -37,6 +38,13 @@ fn run(frames: &[Image<u8>], params: &StabilizeParams) -> (f64, f64, usize) {
     }
     while let Some(r) = stab.finish(&mut out.view_mut()).expect("finish") {
         keep(r, &out);
+    }
+    if let Ok(dir) = std::env::var("STAB_OUT") {
+        std::fs::create_dir_all(&dir).expect("STAB_OUT");
+        for (k, o) in outs.iter().enumerate() {
+            let path = PathBuf::from(&dir).join(format!("frame{k:03}.png"));
+            rcs_vision::io::save_gray(&path, &o.view()).expect("write");
+        }
     }
     let views: Vec<_> = frames.iter().map(|f| f.view()).collect();
     let itf_in = itf_psnr(&views, 0.7).expect("itf");

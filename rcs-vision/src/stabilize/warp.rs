@@ -98,38 +98,54 @@ pub(super) fn warp_fast(
     m: &Similarity,
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
+    background: Option<&ImageView<'_, u8>>,
 ) {
     #[cfg(target_arch = "x86_64")]
     if super::has_avx2() {
         // SAFETY: `warp_avx2` only requires AVX2, which the CPU has just been checked
         // to support; it is the same safe code as `warp_generic`.
-        unsafe { warp_avx2(src, m, dst, fill) };
+        unsafe { warp_avx2(src, m, dst, fill, background) };
         return;
     }
-    warp_generic(src, m, dst, fill);
+    warp_generic(src, m, dst, fill, background);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn warp_avx2(src: &ImageView<'_, u8>, m: &Similarity, dst: &mut ImageViewMut<'_, u8>, fill: u8) {
-    warp_generic(src, m, dst, fill);
+fn warp_avx2(
+    src: &ImageView<'_, u8>,
+    m: &Similarity,
+    dst: &mut ImageViewMut<'_, u8>,
+    fill: u8,
+    background: Option<&ImageView<'_, u8>>,
+) {
+    warp_generic(src, m, dst, fill, background);
 }
 
-/// [`warp_fast`] in the baseline instruction set.
+/// [`warp_fast`] in the baseline instruction set. Pixels without a source get `fill`,
+/// or with a `background` (of the destination's size) its pixel.
 #[inline(always)]
 pub(super) fn warp_generic(
     src: &ImageView<'_, u8>,
     m: &Similarity,
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
+    background: Option<&ImageView<'_, u8>>,
 ) {
+    let background = background.filter(|b| b.size() == dst.size());
+    let fill_span = |out: &mut [u8], y: usize, xs: std::ops::Range<usize>| match background {
+        Some(b) => out[xs.clone()].copy_from_slice(&b.row(y)[xs]),
+        None => out[xs].fill(fill),
+    };
     let (sw, sh) = src.size();
     let (dw, dh) = dst.size();
     if dw == 0 || dh == 0 {
         return;
     }
     if sw < 2 || sh < 2 || !m.is_finite() {
-        dst.fill(fill);
+        for y in 0..dh {
+            fill_span(dst.row_mut(y), y, 0..dw);
+        }
         return;
     }
     let s = Setup::new(m);
@@ -167,7 +183,7 @@ pub(super) fn warp_generic(
             }
         }
         if va > vb {
-            out.fill(fill);
+            fill_span(out, y, 0..dw);
             continue;
         }
         // Fast range: as the reference computes it (shrunk only).
@@ -179,8 +195,8 @@ pub(super) fn warp_generic(
             xb -= 1;
         }
         let (va, vb) = (va as usize, vb as usize);
-        out[..va].fill(fill);
-        out[vb + 1..].fill(fill);
+        fill_span(out, y, 0..va);
+        fill_span(out, y, vb + 1..dw);
         let clamped = |x: usize| -> u8 {
             let (fx, fy) = at(x as i64);
             let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
