@@ -168,15 +168,16 @@ fn benches(c: &mut Criterion) {
     {
         run(c, "stabilize_handheld_640x352", frames, Default::default());
     }
-    // The configuration of the ITF comparison with OpenCV: lock, held borders, three
-    // direct refinement steps.
+    // The configuration of the ITF comparison with OpenCV: lock, held borders, two
+    // direct refinement steps on every second pixel of level 1.
     if let Some(frames) = &clip
         && selected("stabilize_handheld_itf_640x352")
     {
         let p = StabilizeParams {
             smoothing: Smoothing::Lock,
             border_hold: true,
-            direct_iterations: 3,
+            direct_iterations: 2,
+            direct_step: 2,
             ..Default::default()
         };
         run(c, "stabilize_handheld_itf_640x352", frames, p);

@@ -1799,11 +1799,22 @@ impl MotionEstimator {
                 for x in (mx..w - mx).step_by(step) {
                     let gx = 0.5 * (rc[x + 1] as f64 - rc[x - 1] as f64);
                     let gy = 0.5 * (rb[x] as f64 - ra[x] as f64);
+                    // Flat pixels carry no information on the motion.
+                    if gx.abs() + gy.abs() < 1.0 {
+                        continue;
+                    }
                     let (u, v) = m.apply(x as f64, y as f64);
                     if !(u >= 0.0 && v >= 0.0 && u < pw && v < ph) {
                         continue;
                     }
-                    let e = sample_u8_clamped(&prev.view(), u, v) - rc[x] as f64;
+                    // Bilinear sample; (u, v) and its right and lower neighbours are
+                    // inside.
+                    let (xi, yi) = (u as usize, v as usize);
+                    let (fx, fy) = (u - xi as f64, v - yi as f64);
+                    let (s0, s1) = (prev.row(yi), prev.row(yi + 1));
+                    let top = s0[xi] as f64 + fx * (s0[xi + 1] as f64 - s0[xi] as f64);
+                    let bot = s1[xi] as f64 + fx * (s1[xi + 1] as f64 - s1[xi] as f64);
+                    let e = top + fy * (bot - top) - rc[x] as f64;
                     let ae = e.abs();
                     let wt = if ae <= huber { 1.0 } else { huber / ae };
                     cost += if ae <= huber {
