@@ -6,7 +6,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::image::Image;
 use rcs_vision::stabilize::{
-    MotionEstimator, Similarity, StabilizeParams, Stabilizer, warp_similarity_into,
+    MotionEstimator, Similarity, Smoothing, StabilizeParams, Stabilizer, warp_similarity_into,
 };
 use rcs_vision::synthetic::{SplitMix64, Texture};
 use std::hint::black_box;
@@ -63,9 +63,20 @@ fn cpu_ms_per_frame(frames: &[Image<u8>], mut f: impl FnMut(&Image<u8>)) -> Opti
     Some(per_frame[7] / 1e6)
 }
 
-fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
+/// Whether the command line's filter (the first argument not starting with `-`, as
+/// criterion reads it) selects `name`; no filter selects everything. The CPU-time
+/// figures are printed only for selected benchmarks, so
+/// `cargo bench -p rcs-vision --bench stabilize -- 256x256` runs that size alone.
+fn selected(name: &str) -> bool {
+    std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .is_none_or(|f| name.contains(&f))
+}
+
+fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>], params: StabilizeParams) {
     let (w, h) = frames[0].size();
-    let mut stab = Stabilizer::new(StabilizeParams::default()).unwrap();
+    let mut stab = Stabilizer::new(params.clone()).unwrap();
     let mut out = Image::new(w, h);
     let mut k = 0usize;
     for f in frames {
@@ -80,7 +91,7 @@ fn run(c: &mut Criterion, name: &str, frames: &[Image<u8>]) {
             "{name}: cpu {ms:.4} ms/frame = {:.0} frames/s (median of 15 rounds)",
             1e3 / ms
         );
-        let mut est = MotionEstimator::new(StabilizeParams::default()).unwrap();
+        let mut est = MotionEstimator::new(params).unwrap();
         let reg = cpu_ms_per_frame(frames, |f| {
             black_box(est.estimate(&f.view()).unwrap());
         })
@@ -132,11 +143,44 @@ fn load_clip() -> Option<Vec<Image<u8>>> {
 }
 
 fn benches(c: &mut Criterion) {
-    run(c, "stabilize_256x256", &shaken(256, 256, 16));
-    run(c, "stabilize_640x352", &shaken(640, 352, 16));
-    match load_clip() {
-        Some(frames) => run(c, "stabilize_handheld_640x352", &frames),
-        None => eprintln!("RCS_DATA handheld clip not found: skipping its benchmark"),
+    if selected("stabilize_256x256") {
+        run(
+            c,
+            "stabilize_256x256",
+            &shaken(256, 256, 16),
+            Default::default(),
+        );
+    }
+    if selected("stabilize_640x352") {
+        run(
+            c,
+            "stabilize_640x352",
+            &shaken(640, 352, 16),
+            Default::default(),
+        );
+    }
+    let clip = load_clip();
+    if clip.is_none() {
+        eprintln!("RCS_DATA handheld clip not found: skipping its benchmarks");
+    }
+    if let Some(frames) = &clip
+        && selected("stabilize_handheld_640x352")
+    {
+        run(c, "stabilize_handheld_640x352", frames, Default::default());
+    }
+    // The configuration of the ITF comparison with OpenCV: lock, held borders, two
+    // direct refinement steps on every second pixel of level 1.
+    if let Some(frames) = &clip
+        && selected("stabilize_handheld_itf_640x352")
+    {
+        let p = StabilizeParams {
+            smoothing: Smoothing::Lock,
+            border_hold: true,
+            direct_iterations: 2,
+            direct_step: 2,
+            ..Default::default()
+        };
+        run(c, "stabilize_handheld_itf_640x352", frames, p);
     }
 }
 
