@@ -57,9 +57,13 @@ pub(crate) struct EntryInner<T> {
 
 impl<T: Send + Sync + 'static> EntryInner<T> {
     pub(crate) fn new(name: &str, history: usize) -> Self {
+        Self::with_cell(name, history, Arc::new(LatestCell::new()))
+    }
+
+    fn with_cell(name: &str, history: usize, latest: Arc<LatestCell<Stamped<T>>>) -> Self {
         EntryInner {
             name: name.into(),
-            latest: Arc::new(LatestCell::new()),
+            latest,
             seq: AtomicU64::new(0),
             history: (0..history).map(|_| ArcSwapOption::empty()).collect(),
         }
@@ -110,27 +114,30 @@ pub struct Writer<T: Send + Sync + 'static> {
 }
 
 impl<T: Send + Sync + 'static> Writer<T> {
+    /// The writer of `entry`.
+    ///
+    /// # Errors
+    /// [`Error::SecondWriter`] while another writer of `entry` is alive (the hierarchy
+    /// hands out one writer per entry, checked when it is built, so this is a guard:
+    /// two live writers would break the single-writer slot protocol).
     pub(crate) fn new(
         entry: Arc<EntryInner<T>>,
         node: NodeId,
         node_name: Arc<str>,
         observer: ObserverSlot,
-    ) -> Self {
+    ) -> Result<Self, Error> {
         let Some(cell) = CellWriter::new(entry.latest.clone()) else {
-            // The hierarchy hands out one writer per entry (checked when it is built);
-            // two live writers would break the single-writer slot protocol.
-            panic!(
-                "rcs-core: a second writer of blackboard entry `{}` (bug)",
-                entry.name
-            );
+            return Err(Error::SecondWriter {
+                name: entry.name.to_string(),
+            });
         };
-        Writer {
+        Ok(Writer {
             entry,
             node,
             node_name,
             cell,
             observer,
-        }
+        })
     }
 
     /// The entry's name.
@@ -495,14 +502,16 @@ pub fn standalone_entry<T: Send + Sync + 'static>(
     name: &str,
     history: usize,
 ) -> (Writer<T>, Reader<T>) {
-    let inner = Arc::new(EntryInner::<T>::new(name, history));
+    let (latest, cell) = CellWriter::with_new_cell();
+    let inner = Arc::new(EntryInner::<T>::with_cell(name, history, latest));
     (
-        Writer::new(
-            inner.clone(),
-            NodeId::EXTERNAL,
-            "<external>".into(),
-            ObserverSlot::default(),
-        ),
+        Writer {
+            entry: inner.clone(),
+            node: NodeId::EXTERNAL,
+            node_name: "<external>".into(),
+            cell,
+            observer: ObserverSlot::default(),
+        },
         Reader::new(inner),
     )
 }
@@ -510,6 +519,35 @@ pub fn standalone_entry<T: Send + Sync + 'static>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_second_live_writer_is_a_typed_error() {
+        let inner = Arc::new(EntryInner::<u32>::new("pose", 0));
+        let writer = |inner: &Arc<EntryInner<u32>>| {
+            Writer::new(
+                inner.clone(),
+                NodeId::EXTERNAL,
+                "<external>".into(),
+                ObserverSlot::default(),
+            )
+        };
+        let mut first = writer(&inner).unwrap();
+        first.write(HierarchyTime(1), 7);
+        match writer(&inner) {
+            Err(e @ Error::SecondWriter { .. }) => {
+                assert!(e.to_string().contains("`pose`"), "{e}");
+            }
+            Err(e) => panic!("wrong error {e}"),
+            Ok(_) => panic!("a second live writer was handed out"),
+        }
+        // The first writer is unaffected; once it is gone another may take over.
+        assert_eq!(first.write(HierarchyTime(2), 8), 2);
+        drop(first);
+        let mut second = writer(&inner).unwrap();
+        assert_eq!(second.write(HierarchyTime(3), 9), 3);
+        let mut r = Reader::new(inner);
+        assert_eq!(r.read().map(|s| (s.value, s.seq)), Some((9, 3)));
+    }
 
     #[test]
     fn latest_value_and_changed() {

@@ -57,6 +57,14 @@ impl Histogram {
         self.max = self.max.max(v);
     }
 
+    /// Touches every page of the counts, so that a first [`record`](Self::record) into
+    /// a bucket never takes a page fault (on a real-time thread without `mlockall`).
+    pub fn prefault(&mut self) {
+        for c in self.counts.iter_mut().step_by(512) {
+            *c = std::hint::black_box(*c);
+        }
+    }
+
     /// Number of values recorded.
     pub fn count(&self) -> u64 {
         self.total

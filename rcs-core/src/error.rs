@@ -148,6 +148,13 @@ pub enum Error {
         /// The cause.
         source: std::io::Error,
     },
+    /// A second writer of a blackboard entry was asked for while its first is alive
+    /// (each entry has exactly one writer).
+    #[error("blackboard entry `{name}` already has a live writer (one writer per entry)")]
+    SecondWriter {
+        /// The entry.
+        name: String,
+    },
 }
 
 impl From<ConfigErrors> for Error {

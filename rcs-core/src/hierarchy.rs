@@ -462,12 +462,12 @@ impl Hierarchy {
         let typed = e
             .typed::<T>()
             .ok_or_else(|| Error::NotExternal { name: name.into() })?;
-        Ok(Writer::new(
+        Writer::new(
             typed,
             NodeId::EXTERNAL,
             "<external>".into(),
             self.observer.clone(),
-        ))
+        )
     }
 
     /// Names of all nodes in execution order.

@@ -95,6 +95,7 @@ pub mod file;
 pub mod hierarchy;
 pub mod node;
 pub mod observe;
+pub mod probe;
 pub mod realtime;
 pub mod registry;
 pub mod rt;

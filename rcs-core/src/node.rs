@@ -512,17 +512,18 @@ impl Ports<'_> {
             return Err(NodeError::new(format!("writer `{port}` taken twice")));
         }
         match &self.bound[i] {
-            Bound::Entry(e) => e
-                .typed::<T>()
-                .map(|inner| {
-                    Writer::new(
-                        inner,
-                        self.node,
-                        self.node_name.clone(),
-                        self.observer.clone(),
-                    )
-                })
-                .ok_or_else(|| NodeError::new(format!("entry for `{port}` has another type"))),
+            Bound::Entry(e) => {
+                let inner = e.typed::<T>().ok_or_else(|| {
+                    NodeError::new(format!("entry for `{port}` has another type"))
+                })?;
+                Writer::new(
+                    inner,
+                    self.node,
+                    self.node_name.clone(),
+                    self.observer.clone(),
+                )
+                .map_err(|e| NodeError::new(format!("write port `{port}`: {e}")))
+            }
             _ => Err(NodeError::new(format!("port `{port}` is not an entry"))),
         }
     }

@@ -1,9 +1,11 @@
 //! The real-time executor: one thread per level, absolute deadlines.
 //!
 //! Level L's k-th cycle has the deadline `t0 + k * period` (absolute, so there is no
-//! drift). A level thread sleeps until `spin` before the deadline, then busy-waits to
-//! it (the operating system's sleep is coarse: ~50-100 us late; the spin phase makes
-//! the start precise at the cost of that much CPU per cycle). The hierarchy time given
+//! drift; `CLOCK_MONOTONIC`). A level thread sleeps until `spin` before the deadline
+//! (`clock_nanosleep` with `TIMER_ABSTIME`), then busy-waits to it (the operating
+//! system's wake-up is late by ~5-100 us; the spin phase makes the start precise at the
+//! cost of that much CPU per cycle; [`crate::probe`] measures the wake-up latency a spin
+//! must cover). The hierarchy time given
 //! to nodes is the nominal deadline `k * period`, exactly as in simulation.
 //!
 //! When a cycle ends after the next deadline the level overran; its
@@ -22,7 +24,11 @@
 //!
 //! The level thread's loop does nothing but wait, run the level's nodes and record two
 //! histogram samples: statistics are plain counters in the level (no atomics, locks or
-//! allocation), and everything else (diagnostics, events) is read after the run.
+//! allocation), and everything else (diagnostics, events) is read after the run. Its
+//! stack and histograms are touched before the first cycle (no first-touch page faults).
+//! When a level is probed ([`RealTimeExecutor::probe`]), every level also publishes when
+//! its cycles start and end (two relaxed stores per cycle), so an overrun record says
+//! what the other levels were doing.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,7 +38,8 @@ use crate::config::OverrunPolicy;
 use crate::diag::Diagnostics;
 use crate::error::Error;
 use crate::hierarchy::{Hierarchy, LevelRt, Shared, SystemEvent, SystemEventKind};
-use crate::time::HierarchyTime;
+use crate::probe::{ActivityCell, CycleTimes, Probe, ProbeReport, mono_ns};
+use crate::time::{HierarchyTime, Level};
 
 /// Stops a running real-time executor from another thread.
 #[derive(Clone, Default)]
@@ -61,12 +68,16 @@ pub struct RunReport {
     pub memory_lock: Option<crate::realtime::RtOutcome>,
     /// Diagnostics at the end (per-level stats, per-node state).
     pub diagnostics: Diagnostics,
+    /// The reports of the levels probed ([`RealTimeExecutor::probe`]), lowest first.
+    pub probes: Vec<ProbeReport>,
 }
 
 /// Runs a [`Hierarchy`] in real time. See the [module docs](self).
 pub struct RealTimeExecutor {
     h: Hierarchy,
     stop: StopHandle,
+    /// Levels to probe, with the number of overrun records to keep.
+    probes: Vec<(Level, usize)>,
 }
 
 impl RealTimeExecutor {
@@ -75,7 +86,19 @@ impl RealTimeExecutor {
         RealTimeExecutor {
             h: hierarchy,
             stop: StopHandle::default(),
+            probes: Vec::new(),
         }
+    }
+
+    /// Probes `level`'s thread in the next runs: every cycle samples its wake-up
+    /// latency, run delay, CPU and lost time, page faults and context switches, and each
+    /// overrun is recorded (the first `max_records` of them, with what the other levels
+    /// were doing); see [`crate::probe`]. Costs the level a few syscalls per cycle,
+    /// outside its measured execution time. The report is in [`RunReport::probes`].
+    pub fn probe(&mut self, level: Level, max_records: usize) -> &mut Self {
+        self.probes.retain(|p| p.0 != level);
+        self.probes.push((level, max_records));
+        self
     }
 
     /// A handle to stop the run from another thread.
@@ -102,22 +125,34 @@ impl RealTimeExecutor {
         let start_ns = h.now.as_nanos();
         let shared = h.shared.clone();
         let stop = self.stop.clone();
+        let level_ids: Vec<Level> = h.levels.iter().map(|l| l.level).collect();
+        let activity: Vec<ActivityCell> = level_ids.iter().map(|_| Default::default()).collect();
+        let any_probe = !self.probes.is_empty();
         // all levels share one origin, a little in the future so threads start aligned
-        let t0 = Instant::now() + Duration::from_millis(2);
+        let t0 = mono_ns() + 2_000_000;
         let wall = Instant::now();
         let mut spawn_err = None;
+        let mut probes = Vec::new();
         std::thread::scope(|s| {
             let mut handles = Vec::new();
-            for level in h.levels.iter_mut() {
+            for (index, level) in h.levels.iter_mut().enumerate() {
                 let shared = &*shared;
                 let stop = &stop;
                 let name = format!("rcs-{}", level.level.name());
                 let lv = level.level;
+                let run = LevelRun {
+                    t0,
+                    start_ns,
+                    end_ns,
+                    index,
+                    activity: &activity,
+                    publish: any_probe,
+                    probe: self.probes.iter().find(|p| p.0 == lv).map(|p| p.1),
+                };
                 match std::thread::Builder::new()
                     .name(name)
-                    .spawn_scoped(s, move || {
-                        run_level(level, t0, start_ns, end_ns, shared, stop)
-                    }) {
+                    .spawn_scoped(s, move || run_level(level, &run, shared, stop))
+                {
                     Ok(jh) => handles.push(jh),
                     Err(source) => {
                         stop.stop();
@@ -126,7 +161,9 @@ impl RealTimeExecutor {
                 }
             }
             for jh in handles {
-                let _ = jh.join();
+                if let Ok(Some(p)) = jh.join() {
+                    probes.push(p.report(&level_ids));
+                }
             }
         });
         let wall_time_s = wall.elapsed().as_secs_f64();
@@ -147,6 +184,7 @@ impl RealTimeExecutor {
             safe_stopped: h.is_safe_stopped(),
             memory_lock,
             diagnostics: h.diagnostics(),
+            probes,
         })
     }
 
@@ -156,14 +194,44 @@ impl RealTimeExecutor {
     }
 }
 
-fn sleep_until(deadline: Instant, spin: Duration) {
-    let now = Instant::now();
-    if deadline > now + spin {
-        std::thread::sleep(deadline - now - spin);
+/// Sleeps until `target` (`CLOCK_MONOTONIC` ns): an absolute sleep, so a preemption
+/// between reading the clock and sleeping costs nothing.
+#[cfg(target_os = "linux")]
+fn sleep_until_ns(target: u64) {
+    use rustix::thread::{ClockId, Timespec, clock_nanosleep_absolute};
+    let ts = Timespec {
+        tv_sec: (target / 1_000_000_000) as _,
+        tv_nsec: (target % 1_000_000_000) as _,
+    };
+    while let Err(rustix::io::Errno::INTR) = clock_nanosleep_absolute(ClockId::Monotonic, &ts) {}
+}
+
+#[cfg(not(target_os = "linux"))]
+fn sleep_until_ns(target: u64) {
+    let now = mono_ns();
+    if target > now {
+        std::thread::sleep(Duration::from_nanos(target - now));
     }
-    while Instant::now() < deadline {
+}
+
+/// Sleeps until `spin` before `deadline`, then busy-waits to it (all `mono_ns`).
+#[inline]
+fn spin_until(deadline: u64) {
+    while mono_ns() < deadline {
         std::hint::spin_loop();
     }
+}
+
+/// Touches `STACK_PREFAULT` bytes of the calling thread's stack, so that its cycles do
+/// not take first-touch page faults (without `mlockall`, or before it applies).
+#[inline(never)]
+fn prefault_stack() {
+    const STACK_PREFAULT: usize = 256 * 1024;
+    let mut buf = [0u8; STACK_PREFAULT];
+    for b in buf.iter_mut().step_by(4096) {
+        *b = std::hint::black_box(1);
+    }
+    std::hint::black_box(&mut buf);
 }
 
 /// Where a level goes after cycle `k` overran, ending at hierarchy time `done_ns`.
@@ -214,14 +282,27 @@ fn after_overrun(
     }
 }
 
-fn run_level(
-    level: &mut LevelRt,
-    t0: Instant,
+/// What a level thread needs to know about the run.
+struct LevelRun<'a> {
+    /// `mono_ns` of hierarchy time `start_ns`.
+    t0: u64,
     start_ns: u64,
     end_ns: u64,
+    /// This level's index in `activity`.
+    index: usize,
+    activity: &'a [ActivityCell],
+    /// Publish this level's activity (some level is probed).
+    publish: bool,
+    /// Probe this level, keeping this many overrun records.
+    probe: Option<usize>,
+}
+
+fn run_level(
+    level: &mut LevelRt,
+    run: &LevelRun<'_>,
     shared: &Shared,
     stop: &StopHandle,
-) {
+) -> Option<Probe> {
     level.realtime.clear();
     if let Some(cpu) = level.thread.cpu {
         level.realtime.push(crate::realtime::pin_to_cpu(cpu));
@@ -229,10 +310,19 @@ fn run_level(
     if let Some(p) = level.thread.rt_priority {
         level.realtime.push(crate::realtime::set_fifo_priority(p));
     }
+    prefault_stack();
+    level.stats.late_start_ns.prefault();
+    level.stats.exec_ns.prefault();
     let period = level.period.as_nanos();
+    let spin = level.spin.as_nanos() as u64;
+    let mut probe = run
+        .probe
+        .map(|n| Probe::new(level.level, run.index, spin, n));
+    let me = &run.activity[run.index];
+    let (t0, start_ns) = (run.t0, run.start_ns);
     // first cycle index at or after the start time, and at or after the end
     let mut k = start_ns.div_ceil(period);
-    let end_k = end_ns.div_ceil(period);
+    let end_k = run.end_ns.div_ceil(period);
     loop {
         if stop.is_stopped() || shared.safe_stop.load(Ordering::Acquire) || level.halted {
             break;
@@ -241,24 +331,45 @@ fn run_level(
             break;
         }
         let nominal = k * period;
-        let deadline = t0 + Duration::from_nanos(nominal - start_ns);
-        sleep_until(deadline, level.spin);
-        let started = Instant::now();
-        let late = started.saturating_duration_since(deadline);
+        let deadline = t0 + (nominal - start_ns);
+        let target = deadline.saturating_sub(spin);
+        if mono_ns() < target {
+            sleep_until_ns(target);
+        }
+        if let Some(p) = probe.as_mut() {
+            p.woke(target);
+        }
+        spin_until(deadline);
+        let started = mono_ns();
+        if run.publish {
+            me.start(started);
+        }
         level.cycle(k, HierarchyTime(nominal), shared);
-        let done = Instant::now();
-        level.stats.late_start_ns.record(late.as_nanos() as u64);
-        level
-            .stats
-            .exec_ns
-            .record((done - started).as_nanos() as u64);
-        let next_deadline = deadline + Duration::from_nanos(period);
-        if done <= next_deadline {
+        let done = mono_ns();
+        if run.publish {
+            me.end(done);
+        }
+        level.stats.late_start_ns.record(started - deadline);
+        level.stats.exec_ns.record(done - started);
+        let next_deadline = deadline + period;
+        let overran = done > next_deadline;
+        if let Some(p) = probe.as_mut() {
+            let times = CycleTimes {
+                cycle: k,
+                time_ns: nominal,
+                deadline,
+                started,
+                done,
+                overran,
+            };
+            p.end(&times, run.activity);
+        }
+        if !overran {
             k += 1;
             continue;
         }
         level.stats.overruns += 1;
-        let done_ns = start_ns.saturating_add(done.saturating_duration_since(t0).as_nanos() as u64);
+        let done_ns = start_ns.saturating_add(done.saturating_sub(t0));
         let after = after_overrun(level.overrun, k, done_ns, period, end_k);
         level.stats.skipped += after.skipped;
         k = after.next;
@@ -271,6 +382,7 @@ fn run_level(
             });
         }
     }
+    probe
 }
 
 #[cfg(test)]

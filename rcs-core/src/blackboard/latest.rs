@@ -192,6 +192,18 @@ unsafe impl<T: Send + Sync> Send for CellWriter<T> {}
 unsafe impl<T: Send + Sync> Sync for CellWriter<T> {}
 
 impl<T> CellWriter<T> {
+    /// A new, empty cell and its writer (infallible: nobody else has the cell yet).
+    pub(crate) fn with_new_cell() -> (Arc<LatestCell<T>>, Self) {
+        let cell = Arc::new(LatestCell::new());
+        cell.writer_alive.store(true, Ordering::Release);
+        let writer = CellWriter {
+            cell: Arc::clone(&cell),
+            slots: Vec::with_capacity(4),
+            published: ptr::null_mut(),
+        };
+        (cell, writer)
+    }
+
     /// The writer of `cell`; None while another writer of it is alive.
     #[allow(unsafe_code)]
     pub(crate) fn new(cell: Arc<LatestCell<T>>) -> Option<Self> {
