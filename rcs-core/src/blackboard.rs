@@ -146,8 +146,10 @@ impl<T: Send + Sync + 'static> Writer<T> {
     }
 
     /// Writes `value` stamped with `time` (normally `ctx.now()`); returns its sequence
-    /// number. Lock-free and wait-free; allocates only when readers still look at or hold
-    /// every spare buffer (or an observer is installed, or the entry keeps a history).
+    /// number. Lock-free and wait-free; allocates only when readers, an observer or the
+    /// history still look at or hold every spare buffer (the writer first adds up to
+    /// eight buffers, once, so a recorder that lets go of values within a few writes
+    /// costs no allocation in steady state).
     pub fn write(&mut self, time: HierarchyTime, value: T) -> u64 {
         let seq = self.entry.seq.load(Ordering::Relaxed) + 1;
         let writer = self.node;

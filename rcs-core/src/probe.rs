@@ -47,7 +47,9 @@ pub fn mono_ns() -> u64 {
 #[cfg(not(target_os = "linux"))]
 pub fn mono_ns() -> u64 {
     static BASE: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
-    BASE.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+    BASE.get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64
 }
 
 /// The calling thread's CPU time in ns (0 where unsupported).
@@ -141,7 +143,9 @@ fn parse_second_field(s: &[u8]) -> u64 {
     fields.next().map_or(0, |f| {
         f.iter()
             .take_while(|b| b.is_ascii_digit())
-            .fold(0u64, |a, &b| a.wrapping_mul(10).wrapping_add(u64::from(b - b'0')))
+            .fold(0u64, |a, &b| {
+                a.wrapping_mul(10).wrapping_add(u64::from(b - b'0'))
+            })
     })
 }
 
@@ -228,10 +232,16 @@ pub struct OverrunRecord {
     pub nvcsw: u64,
     /// Involuntary context switches in the cycle (preempted).
     pub nivcsw: u64,
-    /// The largest share of the overrun: `"stolen"` (wake lost + awake lost: the guest
-    /// was not running), `"queued"` (run delay: another task held the CPU),
-    /// `"page_faults"`, `"preempted"` (involuntary switches) or `"exec"` (the cycle's own
-    /// CPU time).
+    /// The largest share of the overrun:
+    /// - `"timer_late"`: wake lost, the thread was woken late without waiting in a run
+    ///   queue (the virtual CPU was not running: hypervisor steal; or interrupts off);
+    /// - `"queued"`: run delay, the thread was runnable but another task held the CPU (a
+    ///   higher priority, or a kernel section that cannot be preempted);
+    /// - `"spin_interrupted"`: the start was late although the wake-up was not, so time
+    ///   was lost while spinning on the CPU (interrupts, or steal the guest charged to
+    ///   the thread: see `awake_lost_us` and `awake_cpu_us`);
+    /// - `"exec"`: the cycle itself ran long (its nodes, or interrupted: `awake_lost_us`);
+    /// - `"page_faults"`, `"preempted"` (involuntary switches).
     pub cause: &'static str,
     /// The other levels at the end of the overrun.
     pub others: Vec<LevelActivity>,
@@ -584,13 +594,13 @@ impl RawRecord {
         if self.usage.majflt > 0 {
             return "page_faults";
         }
-        let stolen = self.wake_lost + self.awake_lost;
-        // the cycle's own CPU time beyond its spin phase
-        let exec = sub(self.awake_cpu, spin);
+        // late start not explained by a late wake-up: lost while spinning on the CPU
+        let spin_lost = sub(self.late, sub(self.wake_late, spin));
         let candidates = [
-            (stolen, "stolen"),
+            (self.wake_lost, "timer_late"),
             (self.run_delay, "queued"),
-            (exec, "exec"),
+            (spin_lost, "spin_interrupted"),
+            (self.exec, "exec"),
         ];
         let (best, name) = candidates
             .into_iter()

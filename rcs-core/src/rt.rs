@@ -31,7 +31,7 @@
 //! what the other levels were doing.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::config::OverrunPolicy;
@@ -128,8 +128,10 @@ impl RealTimeExecutor {
         let level_ids: Vec<Level> = h.levels.iter().map(|l| l.level).collect();
         let activity: Vec<ActivityCell> = level_ids.iter().map(|_| Default::default()).collect();
         let any_probe = !self.probes.is_empty();
-        // all levels share one origin, a little in the future so threads start aligned
-        let t0 = mono_ns() + 2_000_000;
+        // All levels share one origin, set once every thread is set up (pinned, at its
+        // priority, stack touched), a little in the future so that they start aligned:
+        // on a loaded machine, setting up can take longer than any fixed margin.
+        let start = StartLine::default();
         let wall = Instant::now();
         let mut spawn_err = None;
         let mut probes = Vec::new();
@@ -141,7 +143,7 @@ impl RealTimeExecutor {
                 let name = format!("rcs-{}", level.level.name());
                 let lv = level.level;
                 let run = LevelRun {
-                    t0,
+                    start: &start,
                     start_ns,
                     end_ns,
                     index,
@@ -160,6 +162,7 @@ impl RealTimeExecutor {
                     }
                 }
             }
+            start.release(handles.len(), &stop);
             for jh in handles {
                 if let Ok(Some(p)) = jh.join() {
                     probes.push(p.report(&level_ids));
@@ -282,10 +285,45 @@ fn after_overrun(
     }
 }
 
+/// The start of a run: level threads check in when set up, then wait for the origin.
+#[derive(Default)]
+struct StartLine {
+    ready: AtomicUsize,
+    /// `mono_ns` of the run's origin (0: not yet).
+    t0: AtomicU64,
+}
+
+/// Margin between the last thread's check-in and the first deadline.
+const START_MARGIN_NS: u64 = 2_000_000;
+
+impl StartLine {
+    /// Called by the spawning thread: waits until `threads` level threads checked in (or
+    /// the run is stopped), then sets the origin.
+    fn release(&self, threads: usize, stop: &StopHandle) {
+        while self.ready.load(Ordering::Acquire) < threads && !stop.is_stopped() {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        self.t0
+            .store(mono_ns() + START_MARGIN_NS, Ordering::Release);
+    }
+
+    /// Called by a level thread when set up; returns the origin.
+    fn check_in(&self) -> u64 {
+        self.ready.fetch_add(1, Ordering::AcqRel);
+        loop {
+            let t0 = self.t0.load(Ordering::Acquire);
+            if t0 != 0 {
+                return t0;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+}
+
 /// What a level thread needs to know about the run.
 struct LevelRun<'a> {
-    /// `mono_ns` of hierarchy time `start_ns`.
-    t0: u64,
+    /// Where the origin (`mono_ns` of hierarchy time `start_ns`) comes from.
+    start: &'a StartLine,
     start_ns: u64,
     end_ns: u64,
     /// This level's index in `activity`.
@@ -319,7 +357,8 @@ fn run_level(
         .probe
         .map(|n| Probe::new(level.level, run.index, spin, n));
     let me = &run.activity[run.index];
-    let (t0, start_ns) = (run.t0, run.start_ns);
+    let start_ns = run.start_ns;
+    let t0 = run.start.check_in();
     // first cycle index at or after the start time, and at or after the end
     let mut k = start_ns.div_ceil(period);
     let end_k = run.end_ns.div_ceil(period);

@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -36,6 +36,8 @@ pub const RUN_METADATA: &str = "rcs.run";
 pub const CHANNELS_METADATA: &str = "rcs.channels";
 /// Name of the metadata record with the per-channel drop counts, written at the end.
 pub const DROPS_METADATA: &str = "rcs.recorder.drops";
+/// How long the writer sleeps when the queue is empty (at most the flush interval).
+const WRITER_IDLE_POLL: Duration = Duration::from_millis(1);
 
 /// Chunk compression.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, Serialize)]
@@ -205,6 +207,10 @@ pub struct RecorderConfig {
     pub when_full: WhenFull,
     /// For tests of drop accounting: the writer sleeps this long after each message.
     pub writer_delay_per_message: Option<Duration>,
+    /// Pin the writer thread to this CPU (0-based), e.g. away from a real-time servo
+    /// level's CPU. Granted or refused, reported in [`RecordReport::writer_pinned`],
+    /// never fatal. The writer always runs at normal (not real-time) priority.
+    pub writer_cpu: Option<usize>,
 }
 
 impl Default for RecorderConfig {
@@ -222,6 +228,7 @@ impl Default for RecorderConfig {
             channels: Vec::new(),
             writer_delay_per_message: None,
             when_full: WhenFull::Drop,
+            writer_cpu: None,
         }
     }
 }
@@ -315,7 +322,9 @@ pub enum PushOutcome {
 }
 
 impl Producer {
-    /// Push one message. Never blocks (unless the config says [`WhenFull::Wait`]) and
+    /// Push one message. Never blocks (unless the config says [`WhenFull::Wait`]), never
+    /// locks (the writer polls the queue, so there is no sleeping receiver to wake: the
+    /// push is a few atomic operations on a bounded array queue) and
     /// never allocates beyond the payload the caller made: a full queue drops the
     /// message and counts it on its channel.
     pub fn push(&self, channel: ChannelId, log_time_ns: u64, payload: Payload) -> PushOutcome {
@@ -420,6 +429,8 @@ pub struct RecordReport {
     pub encode_errors: Vec<String>,
     /// CPU time the writer thread used (Linux; `None` elsewhere), for throughput per core.
     pub writer_cpu_seconds: Option<f64>,
+    /// The outcome of [`RecorderConfig::writer_cpu`] (None: not asked for).
+    pub writer_pinned: Option<rcs_core::realtime::RtOutcome>,
 }
 
 impl RecordReport {
@@ -532,9 +543,16 @@ impl Recorder {
         let flush = (config.flush_interval, config.flush_clock);
         let delay = config.writer_delay_per_message;
         let images = config.image_encoding;
+        let cpu = config.writer_cpu;
         let thread = std::thread::Builder::new()
             .name("rcs-log-writer".into())
-            .spawn(move || writer_loop(writer, rx, &thread_shared, &ids, flush, delay, images))
+            .spawn(move || {
+                let pinned = cpu.map(rcs_core::realtime::pin_to_cpu);
+                let mut totals =
+                    writer_loop(writer, rx, &thread_shared, &ids, flush, delay, images)?;
+                totals.pinned = pinned;
+                Ok(totals)
+            })
             .map_err(|e| LogError::Writer(e.to_string()))?;
         Ok(Recorder {
             producer: Some(Producer { shared, tx }),
@@ -605,6 +623,7 @@ impl Recorder {
             message_bytes: totals.message_bytes,
             file_bytes: totals.file_bytes,
             writer_cpu_seconds: totals.cpu_seconds,
+            writer_pinned: totals.pinned,
             rejected_after_finish: shared.rejected_after_finish.load(Ordering::Relaxed),
             encode_errors: shared
                 .encode_errors
@@ -663,6 +682,7 @@ struct WriterTotals {
     message_bytes: u64,
     file_bytes: u64,
     cpu_seconds: Option<f64>,
+    pinned: Option<rcs_core::realtime::RtOutcome>,
 }
 
 /// CPU time of the calling thread from `/proc/thread-self/stat` (Linux), in seconds.
@@ -693,7 +713,9 @@ fn writer_loop(
     // Time the oldest unflushed message was written, if any (wall or log time).
     let mut dirty_since: Option<Instant> = None;
     let mut chunk_start_log: Option<u64> = None;
-    let poll = flush_interval.min(Duration::from_millis(50));
+    // The writer polls: it never blocks on the queue, so a push never has a sleeping
+    // receiver to wake (no lock and no futex call on the producer's cycle thread).
+    let idle = flush_interval.min(WRITER_IDLE_POLL);
     let mut write_one = |writer: &mut McapWriter, m: QueuedMessage| -> Result<(), LogError> {
         let ch = usize::from(m.channel);
         if let Err(reason) = encode_payload(&m.payload, m.log_time_ns, images, &mut buf) {
@@ -732,7 +754,7 @@ fn writer_loop(
     };
     let mut last_time = 0u64;
     loop {
-        match rx.recv_timeout(poll) {
+        match rx.try_recv() {
             Ok(m) => {
                 last_time = last_time.max(m.log_time_ns);
                 write_one(&mut writer, m)?;
@@ -740,8 +762,8 @@ fn writer_loop(
                     dirty_since.get_or_insert_with(Instant::now);
                 }
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
+            Err(TryRecvError::Empty) => std::thread::sleep(idle),
+            Err(TryRecvError::Disconnected) => break,
         }
         if let Some(t) = dirty_since
             && t.elapsed() >= flush_interval
@@ -819,5 +841,6 @@ fn writer_loop(
         message_bytes,
         file_bytes,
         cpu_seconds,
+        pinned: None,
     })
 }

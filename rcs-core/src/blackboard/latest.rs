@@ -13,7 +13,10 @@
 //!   [`Arc::get_mut`] when no clone of the `Arc` is held elsewhere) or replace it, then
 //!   publish it with one `SeqCst` store. When every slot is in use (readers are holding
 //!   values), the writer allocates one more slot instead of waiting. With a reader that
-//!   does not hold values across writes, two slots alternate.
+//!   does not hold values across writes, two slots alternate. A free slot whose `Arc`
+//!   is still cloned elsewhere (an observer queued it for a recorder) is passed over
+//!   for one nobody holds, and the writer adds slots (up to eight) to find one, so a
+//!   recorder that lets go of values within a few writes costs no allocation.
 //!
 //! Why it is correct (every access to `latest` and to a slot's count is `SeqCst`, so they
 //! are in one total order S): the writer checks a slot's count (`L`) after its last
@@ -38,6 +41,11 @@ use std::cell::UnsafeCell;
 use std::ptr::{self, NonNull};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicUsize, Ordering, fence};
+
+/// Most slots a writer adds to find a value nobody else holds (see
+/// [`CellWriter::free_slot`]): enough for an observer that keeps each value for a few
+/// cycles, small enough that a value kept forever costs little memory.
+const MAX_RECYCLED_SLOTS: usize = 8;
 
 /// Pins above this count abort, like `Arc`'s own overflow check (only reachable by
 /// leaking pins with `mem::forget` in a loop).
@@ -225,14 +233,35 @@ impl<T> CellWriter<T> {
         })
     }
 
-    /// A slot that is neither published nor pinned.
+    /// A slot that is neither published nor pinned, preferring one whose `Arc` nobody
+    /// else holds (so the value can be overwritten in place). When every free slot's
+    /// value is still held (an observer such as a recorder, or a reader's
+    /// `latest_arc`, keeps clones for a while), None makes the writer add a slot, up to
+    /// [`MAX_RECYCLED_SLOTS`]; beyond that a held slot is given (its value is replaced:
+    /// an allocation per write, as when recycling is impossible).
     #[allow(unsafe_code)]
     #[inline]
     fn free_slot(&self) -> Option<NonNull<Slot<T>>> {
-        self.slots.iter().copied().find(|s| {
+        let mut held = None;
+        for &s in &self.slots {
             // SAFETY: the cell keeps its slots alive.
-            s.as_ptr() != self.published && unsafe { s.as_ref() }.refs.load(Ordering::SeqCst) == 1
-        })
+            let slot = unsafe { s.as_ref() };
+            if s.as_ptr() == self.published || slot.refs.load(Ordering::SeqCst) != 1 {
+                continue;
+            }
+            // SAFETY: the slot is neither published nor pinned, so only this writer
+            // accesses its value (module docs); this only reads the count of its `Arc`.
+            let value = unsafe { &*slot.value.get() };
+            if Arc::strong_count(value) == 1 {
+                return Some(s);
+            }
+            held.get_or_insert(s);
+        }
+        if self.slots.len() < MAX_RECYCLED_SLOTS {
+            None
+        } else {
+            held
+        }
     }
 
     /// Publishes a new value and returns its `Arc`.
@@ -332,6 +361,55 @@ mod tests {
             put(&mut w, v);
         }
         assert_eq!(w.slots.len(), 4, "freed slots are reused");
+    }
+
+    /// Like `put`, counting the writes that had to allocate a new `Arc`.
+    fn put_counting(w: &mut CellWriter<u64>, v: u64, allocs: &mut u32) {
+        w.publish(|slot| match slot.and_then(Arc::get_mut) {
+            Some(x) => {
+                *x = v;
+                None
+            }
+            None => {
+                *allocs += 1;
+                Some(Arc::new(v))
+            }
+        });
+    }
+
+    #[test]
+    fn values_held_for_a_few_writes_are_recycled_without_allocating() {
+        let cell = Arc::new(LatestCell::new());
+        let mut w = CellWriter::new(Arc::clone(&cell)).expect("writer");
+        // An observer keeps a clone of each published value for three writes.
+        let mut queue = std::collections::VecDeque::new();
+        let mut allocs = 0;
+        for v in 0..200 {
+            put_counting(&mut w, v, &mut allocs);
+            queue.push_back(Arc::clone(cell.load().expect("written").arc()));
+            if queue.len() > 3 {
+                queue.pop_front();
+            }
+        }
+        assert!(w.slots.len() <= 5, "{} slots", w.slots.len());
+        assert_eq!(
+            allocs,
+            w.slots.len() as u32,
+            "one allocation per slot, then none"
+        );
+        // Values kept forever: the writer stops adding slots and replaces values.
+        let mut kept = Vec::new();
+        for v in 0..50 {
+            put_counting(&mut w, v, &mut allocs);
+            kept.push(Arc::clone(cell.load().expect("written").arc()));
+        }
+        assert_eq!(w.slots.len(), MAX_RECYCLED_SLOTS);
+        let vals: Vec<u64> = kept.iter().map(|a| **a).collect();
+        assert_eq!(
+            vals,
+            (0..50).collect::<Vec<_>>(),
+            "held values are never overwritten"
+        );
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! `rcs bench core --json`: measure the runtime's hot paths.
+//! `rcs bench core --json`: measure the runtime's hot paths. `rcs bench record --json`:
+//! the servo level's late start alone and while recording (issue 7).
 
 use std::hint::black_box;
 use std::process::ExitCode;
@@ -9,6 +10,7 @@ use rcs_core::{
     HierarchyConfig, HierarchyTime, Level, LevelConfig, NodeConfig, OverrunPolicy, PeriodSpec,
     RealTimeExecutor, Registry, SimExecutor, ThreadOptions,
 };
+
 use serde_json::json;
 
 /// What to benchmark.
@@ -16,6 +18,9 @@ use serde_json::json;
 pub enum Target {
     /// The rcs-core runtime: blackboard, real-time jitter, simulated throughput.
     Core,
+    /// A 1 kHz servo level alone, then recording a 256x256 gray image and 20 small
+    /// channels every cycle: late start both ways, their ratio, MB/s and drops.
+    Record,
 }
 
 /// Measure the runtime.
@@ -48,19 +53,40 @@ pub struct Args {
     /// mlockall in the real-time runs (reported, never fatal).
     #[arg(long)]
     pub lock_memory: bool,
+    /// `record`: seconds of each run (alone, recording).
+    #[arg(long, default_value_t = 10.0)]
+    pub record_s: f64,
+    /// `record`: pairs of runs (alone, recording), alternating.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: u32,
+    /// `record`: chunk compression (zstd, lz4, none).
+    #[arg(long, default_value = "lz4")]
+    pub compression: String,
+    /// `record`: directory of the log (deleted after each run); default: the temp dir.
+    #[arg(long)]
+    pub record_dir: Option<std::path::PathBuf>,
 }
 
 /// The real-time options of the runs, from the command line.
 #[derive(Clone, Copy)]
-struct RtOptions {
-    rt_priority: Option<u8>,
-    pin: bool,
-    lock_memory: bool,
+pub(crate) struct RtOptions {
+    pub(crate) rt_priority: Option<u8>,
+    pub(crate) pin: bool,
+    pub(crate) lock_memory: bool,
 }
 
 impl RtOptions {
+    /// From the command line.
+    pub(crate) fn of(args: &Args) -> Self {
+        RtOptions {
+            rt_priority: args.rt_priority,
+            pin: args.pin,
+            lock_memory: args.lock_memory,
+        }
+    }
+
     /// Thread options of the level at `index` (0: servo).
-    fn thread(&self, index: usize) -> ThreadOptions {
+    pub(crate) fn thread(&self, index: usize) -> ThreadOptions {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
         ThreadOptions {
             rt_priority: self
@@ -154,7 +180,12 @@ fn watch_ns(iters: u64, batches: usize) -> (f64, Option<f64>) {
     })
 }
 
-fn levels(cfg: HierarchyConfig, spin: Duration, all: bool, rt: RtOptions) -> HierarchyConfig {
+pub(crate) fn levels(
+    cfg: HierarchyConfig,
+    spin: Duration,
+    all: bool,
+    rt: RtOptions,
+) -> HierarchyConfig {
     let level = |index: usize, level: Level, period_ms: f64, spin: Option<Duration>| LevelConfig {
         level,
         period: PeriodSpec::Millis(period_ms),
@@ -185,7 +216,7 @@ fn two_hundred_nodes(spin: Duration, rt: RtOptions) -> anyhow::Result<rcs_core::
     Ok(cfg.build(&Registry::with_builtins())?)
 }
 
-fn load_average() -> Option<f64> {
+pub(crate) fn load_average() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg")
         .ok()?
         .split_whitespace()
@@ -196,7 +227,9 @@ fn load_average() -> Option<f64> {
 
 /// Runs `args`.
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let Target::Core = args.target;
+    if let Target::Record = args.target {
+        return crate::bench_record::run(&args);
+    }
     let (iters, batches) = if args.quick {
         (20_000, 5)
     } else {
@@ -257,8 +290,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.soak_s > 0.0 {
         let load_before = load_average();
         let mut rt = RealTimeExecutor::new(two_hundred_nodes(spin, rt_opts)?);
+        rt.probe(Level::Servo, 256);
+        let sampler = crate::bench_record::StatSampler::start(Duration::from_millis(5));
         let r = rt.run_for(Duration::from_secs_f64(args.soak_s))?;
+        let samples = sampler.finish();
         let s = &r.diagnostics.levels[0];
+        let servo_cpu = rt_opts.thread(0).cpu;
         out["rt_200_nodes"] = json!({
             "seconds": args.soak_s,
             "load_average_1min_before": load_before,
@@ -268,6 +305,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "servo_late_us": s.late_start_us,
             "servo_exec_us": s.exec_us,
             "levels": r.diagnostics.levels,
+            "servo_probe": crate::bench_record::probe_json(r.probes.first(), &samples, servo_cpu),
+            "machine": samples.summary(),
         });
     }
     if args.json {

@@ -4,6 +4,7 @@ use clap::Parser;
 use std::process::ExitCode;
 
 mod bench;
+mod bench_record;
 mod check;
 mod flow;
 mod flow_ae;

@@ -1,0 +1,405 @@
+//! `rcs bench record`: a 1 kHz servo level on the real-time executor alone, then the
+//! same while recording a 256x256 gray image and 20 small channels every cycle through
+//! the recorder (issue 7: recording must not raise the servo's late-start p99 by more
+//! than 20%). Also the machine sampler (`/proc/stat`) of `rcs bench core --soak-s`.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use rcs_core::blackboard::Writer;
+use rcs_core::diag::LevelDiag;
+use rcs_core::probe::{ProbeReport, mono_ns};
+use rcs_core::{
+    Context, HierarchyConfig, Level, NodeConfig, NodeDecl, NodeError, Ports, RealTimeExecutor,
+    Registry, SensoryProcessing,
+};
+use rcs_log::observe::{Encoders, HierarchyRecorder, RecordOptions};
+use rcs_log::schema::encode_image_parts;
+use rcs_log::{ChannelKind, Compression, ImageEncoding, PixelFormat, RecorderConfig, WhenFull};
+use serde_json::{Value, json};
+
+use crate::bench::{Args, RtOptions, levels, load_average};
+
+const W: u32 = 256;
+const H: u32 = 256;
+const SMALL: usize = 20;
+
+/// One `/proc/stat` sample: per CPU (index 0: all CPUs, then cpu0, cpu1, ...), steal
+/// and idle time in clock ticks, and the number of runnable tasks.
+struct StatSample {
+    mono_ns: u64,
+    steal: Vec<u64>,
+    idle: Vec<u64>,
+    total: Vec<u64>,
+    procs_running: u64,
+}
+
+fn read_stat(buf: &mut String) -> Option<StatSample> {
+    use std::io::Read;
+    buf.clear();
+    std::fs::File::open("/proc/stat")
+        .ok()?
+        .read_to_string(buf)
+        .ok()?;
+    let mono = mono_ns();
+    let (mut steal, mut idle, mut total) = (Vec::new(), Vec::new(), Vec::new());
+    let mut procs_running = 0;
+    for line in buf.lines() {
+        let mut f = line.split_whitespace();
+        let Some(name) = f.next() else { continue };
+        if name.starts_with("cpu") {
+            // user nice system idle iowait irq softirq steal guest guest_nice
+            let v: Vec<u64> = f.filter_map(|x| x.parse().ok()).collect();
+            if v.len() >= 8 {
+                idle.push(v[3] + v[4]);
+                steal.push(v[7]);
+                total.push(v[..8].iter().sum());
+            }
+        } else if name == "procs_running" {
+            procs_running = f.next().and_then(|x| x.parse().ok()).unwrap_or(0);
+        }
+    }
+    Some(StatSample {
+        mono_ns: mono,
+        steal,
+        idle,
+        total,
+        procs_running,
+    })
+}
+
+/// Samples `/proc/stat` on a normal-priority thread until finished.
+pub(crate) struct StatSampler {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<Vec<StatSample>>>,
+}
+
+impl StatSampler {
+    /// Starts sampling every `every`.
+    pub(crate) fn start(every: Duration) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("bench-stat".into())
+            .spawn(move || {
+                let mut buf = String::with_capacity(1 << 14);
+                let mut out = Vec::new();
+                while !s.load(Ordering::Relaxed) {
+                    if let Some(x) = read_stat(&mut buf) {
+                        out.push(x);
+                    }
+                    std::thread::sleep(every);
+                }
+                out.extend(read_stat(&mut buf));
+                out
+            })
+            .ok();
+        StatSampler { stop, handle }
+    }
+
+    /// Stops and returns the samples.
+    pub(crate) fn finish(mut self) -> Samples {
+        self.stop.store(true, Ordering::Relaxed);
+        Samples(
+            self.handle
+                .take()
+                .and_then(|h| h.join().ok())
+                .unwrap_or_default(),
+        )
+    }
+}
+
+/// `/proc/stat` samples of a run.
+pub(crate) struct Samples(Vec<StatSample>);
+
+/// ms per clock tick of `/proc/stat` (USER_HZ is 100 on Linux).
+const TICK_MS: f64 = 10.0;
+
+impl Samples {
+    /// The samples bracketing `[a, b]` (`mono_ns`): the last at or before `a` and the
+    /// first at or after `b`.
+    fn bracket(&self, a: u64, b: u64) -> Option<(&StatSample, &StatSample)> {
+        let first = self.0.iter().rev().find(|s| s.mono_ns <= a)?;
+        let last = self.0.iter().find(|s| s.mono_ns >= b)?;
+        Some((first, last))
+    }
+
+    /// Steal time on `cpu` (None: all CPUs) between the samples bracketing `[a, b]`, ms,
+    /// with the length of that bracket in ms.
+    fn steal_ms(&self, cpu: Option<usize>, a: u64, b: u64) -> Option<(f64, f64)> {
+        let (s0, s1) = self.bracket(a, b)?;
+        let i = cpu.map_or(0, |c| c + 1);
+        let d = s1.steal.get(i)?.checked_sub(*s0.steal.get(i)?)?;
+        Some((d as f64 * TICK_MS, (s1.mono_ns - s0.mono_ns) as f64 * 1e-6))
+    }
+
+    fn procs_running_max(&self, a: u64, b: u64) -> Option<u64> {
+        self.0
+            .iter()
+            .filter(|s| s.mono_ns >= a && s.mono_ns <= b)
+            .map(|s| s.procs_running)
+            .max()
+    }
+
+    /// Whole-run figures per CPU: steal ms and per second, idle share.
+    pub(crate) fn summary(&self) -> Value {
+        let (Some(a), Some(b)) = (self.0.first(), self.0.last()) else {
+            return Value::Null;
+        };
+        let secs = (b.mono_ns - a.mono_ns) as f64 * 1e-9;
+        let per_cpu = |f: &dyn Fn(usize) -> f64| -> Vec<f64> {
+            (0..a.steal.len().min(b.steal.len())).map(f).collect()
+        };
+        let steal = per_cpu(&|i| (b.steal[i] - a.steal[i]) as f64 * TICK_MS);
+        let idle = per_cpu(&|i| {
+            let t = (b.total[i] - a.total[i]) as f64;
+            if t > 0.0 {
+                (b.idle[i] - a.idle[i]) as f64 / t
+            } else {
+                0.0
+            }
+        });
+        let mut running: Vec<u64> = self.0.iter().map(|s| s.procs_running).collect();
+        running.sort_unstable();
+        json!({
+            "samples": self.0.len(),
+            "seconds": secs,
+            "cpus": "index 0: all CPUs, then cpu0, cpu1, ...",
+            "steal_ms": steal,
+            "steal_ms_per_s": steal.iter().map(|s| s / secs.max(1e-9)).collect::<Vec<_>>(),
+            "idle_share": idle,
+            "procs_running_p50": running.get(running.len() / 2),
+            "procs_running_max": running.last(),
+            "note": "/proc/stat counts in 10 ms ticks: steal over a window shorter than ~20 ms is coarse",
+        })
+    }
+}
+
+/// The probe report as JSON, each overrun record with the steal time of the servo's CPU
+/// and the most runnable tasks in the 20 ms either side, plus a count per cause.
+pub(crate) fn probe_json(p: Option<&ProbeReport>, samples: &Samples, cpu: Option<usize>) -> Value {
+    let Some(p) = p else { return Value::Null };
+    let Ok(mut v) = serde_json::to_value(p) else {
+        return Value::Null;
+    };
+    let margin = 20_000_000;
+    let mut causes = serde_json::Map::new();
+    if let Some(recs) = v["records"].as_array_mut() {
+        for (j, r) in recs.iter_mut().zip(&p.records) {
+            let end = r.mono_ns + ((r.late_us + r.exec_us) * 1e3) as u64;
+            let (a, b) = (r.mono_ns.saturating_sub(margin), end + margin);
+            if let Some((steal, window)) = samples.steal_ms(cpu, a, b) {
+                j["servo_cpu_steal_ms"] = json!(steal);
+                j["steal_window_ms"] = json!(window);
+            }
+            j["procs_running_max"] = json!(samples.procs_running_max(a, b));
+            let n = causes.entry(r.cause).or_insert(json!(0));
+            *n = json!(n.as_u64().unwrap_or(0) + 1);
+        }
+    }
+    v["causes"] = Value::Object(causes);
+    v
+}
+
+/// A gray camera frame.
+struct Frame {
+    width: u32,
+    height: u32,
+    data: Vec<u8>,
+}
+
+fn encode_frame(f: &Frame, t: u64, images: ImageEncoding, out: &mut Vec<u8>) -> Result<(), String> {
+    encode_image_parts(
+        f.width,
+        f.height,
+        PixelFormat::Mono8,
+        "camera",
+        &f.data,
+        t,
+        images,
+        out,
+    )
+}
+
+/// Writes one of 16 prepared textures into its entry each cycle (in place when the
+/// entry has a free buffer, as a camera driver would).
+struct Camera {
+    frames: Arc<Vec<Vec<u8>>>,
+    out: Option<Writer<Frame>>,
+}
+
+impl SensoryProcessing for Camera {
+    fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
+        self.out = Some(ports.writer("image")?);
+        Ok(())
+    }
+    fn cycle(&mut self, ctx: &mut Context<'_>) -> Result<(), NodeError> {
+        let src = &self.frames[ctx.cycle() as usize % self.frames.len()];
+        let out = self
+            .out
+            .as_mut()
+            .ok_or_else(|| NodeError::new("not configured"))?;
+        out.write_reusing(
+            ctx.now(),
+            || Frame {
+                width: W,
+                height: H,
+                data: vec![0; src.len()],
+            },
+            |f| f.data.copy_from_slice(src),
+        );
+        Ok(())
+    }
+}
+
+fn textures() -> Arc<Vec<Vec<u8>>> {
+    let mut s = 0x1234_5678_9abc_def0u64;
+    Arc::new(
+        (0..16u32)
+            .map(|i| {
+                (0..W * H)
+                    .map(|k| {
+                        s = s
+                            .wrapping_mul(6364136223846793005)
+                            .wrapping_add(1442695040888963407);
+                        let (x, y) = (k % W, k / W);
+                        let base = u64::from((x + 2 * i) ^ (y / 2)) & 0xff;
+                        (base / 2 + ((s >> 60) & 7) + 60) as u8
+                    })
+                    .collect()
+            })
+            .collect(),
+    )
+}
+
+fn servo_hierarchy(spin: Duration, rt: RtOptions) -> anyhow::Result<rcs_core::Hierarchy> {
+    let mut r = Registry::with_builtins();
+    let frames = textures();
+    r.register("bench_camera", move |_p| {
+        Ok(NodeDecl::sp(Camera {
+            frames: Arc::clone(&frames),
+            out: None,
+        })
+        .writes::<Frame>("image"))
+    })?;
+    let mut cfg = levels(HierarchyConfig::new("record_bench"), spin, false, rt)
+        .node(NodeConfig::kind("camera", "bench_camera", Level::Servo).wire("image", "camera"));
+    for k in 0..SMALL {
+        cfg = cfg.node(
+            NodeConfig::kind(&format!("axis{k}"), "counter", Level::Servo)
+                .wire("out", &format!("axis{k}")),
+        );
+    }
+    Ok(cfg.build(&r)?)
+}
+
+fn servo_json(l: &LevelDiag) -> Value {
+    json!({
+        "cycles": l.cycles,
+        "overruns": l.overruns,
+        "late_us": l.late_start_us,
+        "exec_us": l.exec_us,
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Runs `rcs bench record`.
+pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
+    let rt = RtOptions::of(args);
+    let spin = Duration::from_nanos((args.spin_us.max(0.0) * 1e3) as u64);
+    let secs = if args.quick { 0.3 } else { args.record_s };
+    let compression: Compression = args
+        .compression
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--compression: {e}"))?;
+    let dir = args.record_dir.clone().unwrap_or_else(std::env::temp_dir);
+    let mut enc = Encoders::with_builtins();
+    enc.custom::<Frame>(ChannelKind::RawImage, encode_frame);
+    let options = RecordOptions {
+        clock_mode: "real_time".into(),
+        skip_links: true,
+        ..RecordOptions::default()
+    };
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let load_before = load_average();
+    let (mut alone, mut recording) = (Vec::new(), Vec::new());
+    let (mut p99_ratios, mut p50_ratios) = (Vec::new(), Vec::new());
+    let mut realtime = Value::Null;
+    for round in 0..args.rounds.max(1) {
+        let mut ex = RealTimeExecutor::new(servo_hierarchy(spin, rt)?);
+        let a = ex.run_for(Duration::from_secs_f64(secs))?;
+        let la = a.diagnostics.levels[0].clone();
+        realtime = json!({"servo": la.realtime, "memory_lock": a.memory_lock});
+
+        let h = servo_hierarchy(spin, rt)?;
+        let path = dir.join(format!(
+            "rcs_bench_record_{}_{round}.mcap",
+            std::process::id()
+        ));
+        let config = RecorderConfig {
+            compression,
+            queue_capacity: 16384,
+            when_full: WhenFull::Drop,
+            // the writer off the servo's CPU (the servo is pinned to the last one)
+            writer_cpu: (rt.pin && cpus > 1).then_some(0),
+            ..RecorderConfig::default()
+        };
+        let rec = HierarchyRecorder::start(&h, &path, config, &enc, &options)?;
+        let mut ex = RealTimeExecutor::new(h);
+        let b = ex.run_for(Duration::from_secs_f64(secs))?;
+        drop(ex);
+        let report = rec.finish();
+        let _ = std::fs::remove_file(&path);
+        let report = report?;
+        let lb = b.diagnostics.levels[0].clone();
+        let image_bytes = report
+            .channels
+            .iter()
+            .filter(|c| c.topic == "/camera")
+            .map(|c| c.written * u64::from(W * H))
+            .sum::<u64>();
+        let mb_s = |bytes: u64| bytes as f64 / 1e6 / b.wall_time_s;
+        p99_ratios.push(lb.late_start_us.p99 / la.late_start_us.p99);
+        p50_ratios.push(lb.late_start_us.p50 / la.late_start_us.p50);
+        alone.push(servo_json(&la));
+        recording.push(json!({
+            "servo": servo_json(&lb),
+            "late_p99_ratio": lb.late_start_us.p99 / la.late_start_us.p99,
+            "image_mb_s": mb_s(image_bytes),
+            "encoded_mb_s": mb_s(report.message_bytes),
+            "file_mb_s": mb_s(report.file_bytes),
+            "written": report.total_written(),
+            "dropped": report.total_dropped(),
+            "writer_cpu_s": report.writer_cpu_seconds,
+            "writer_pinned": report.writer_pinned,
+        }));
+    }
+    let out = json!({
+        "seconds_per_run": secs,
+        "rounds": args.rounds.max(1),
+        "compression": args.compression,
+        "servo_spin_us": args.spin_us,
+        "image": format!("{W}x{H} mono8 every 1 ms"),
+        "small_channels": SMALL,
+        "realtime": realtime,
+        "load_average_1min_before": load_before,
+        "load_average_1min_after": load_average(),
+        "late_p99_ratio_median": median(p99_ratios),
+        "late_p50_ratio_median": median(p50_ratios),
+        "alone": alone,
+        "recording": recording,
+    });
+    if args.json {
+        println!("{out}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
