@@ -166,6 +166,10 @@ pub struct ImoParams {
     pub fit_stride: usize,
     /// Reweighting iterations of the robust fit.
     pub fit_iterations: usize,
+    /// Reweighting iterations of the fits warm-started from the previous frame's fields
+    /// (and from the first split round's, in the second); 0: every fit starts from no
+    /// motion with `fit_iterations`.
+    pub warm_iterations: usize,
     /// Registration passes of the ground model (1: fit once; 2: warp by the fit and
     /// refine).
     pub registration_passes: usize,
@@ -207,6 +211,12 @@ pub struct ImoParams {
     /// merged across gaps up to this, pixels at the working level (the leading and
     /// trailing edges of a vehicle with a plain body).
     pub merge_gap_motion: usize,
+    /// Extra decay of the evidence on pixels that show ground in the current frame (a
+    /// usable gradient and a residual under `violation_px`): their memory is
+    /// multiplied by `persistence * ground_decay` (1: no extra decay). Cuts the trail
+    /// a vehicle's evidence leaves on the ground behind it, which joins vehicles that
+    /// follow one another.
+    pub ground_decay: f32,
 }
 
 impl Default for ImoParams {
@@ -217,6 +227,7 @@ impl Default for ImoParams {
             min_gradient: 3.0,
             fit_stride: 2,
             fit_iterations: 4,
+            warm_iterations: 0,
             registration_passes: 1,
             far_field: true,
             violation_px: 0.2,
@@ -233,6 +244,7 @@ impl Default for ImoParams {
             merge_gap: 4,
             split_cos: 0.0,
             merge_gap_motion: 16,
+            ground_decay: 0.0,
         }
     }
 }
@@ -268,6 +280,13 @@ impl ImoParams {
                 "fit_iterations",
                 self.fit_iterations.to_string(),
                 "must be 1..=20",
+            );
+        }
+        if self.warm_iterations > 20 {
+            return bad(
+                "warm_iterations",
+                self.warm_iterations.to_string(),
+                "must be 0..=20",
             );
         }
         if self.registration_passes == 0 || self.registration_passes > 4 {
@@ -336,6 +355,13 @@ impl ImoParams {
         if !(-1.0..=1.0).contains(&self.split_cos) {
             return bad("split_cos", self.split_cos.to_string(), "must be in -1..=1");
         }
+        if !(0.0..=1.0).contains(&self.ground_decay) {
+            return bad(
+                "ground_decay",
+                self.ground_decay.to_string(),
+                "must be in 0..=1",
+            );
+        }
         if self.min_area == 0 {
             return bad("min_area", "0".into(), "must be at least 1");
         }
@@ -356,6 +382,7 @@ impl ImoParams {
             "min_gradient" => self.min_gradient = num("min_gradient", value)?,
             "fit_stride" => self.fit_stride = num("fit_stride", value)?,
             "fit_iterations" => self.fit_iterations = num("fit_iterations", value)?,
+            "warm_iterations" => self.warm_iterations = num("warm_iterations", value)?,
             "registration_passes" => self.registration_passes = num("registration_passes", value)?,
             "far_field" => self.far_field = num("far_field", value)?,
             "violation_px" => self.violation_px = num("violation_px", value)?,
@@ -372,6 +399,7 @@ impl ImoParams {
             "merge_gap" => self.merge_gap = num("merge_gap", value)?,
             "split_cos" => self.split_cos = num("split_cos", value)?,
             "merge_gap_motion" => self.merge_gap_motion = num("merge_gap_motion", value)?,
+            "ground_decay" => self.ground_decay = num("ground_decay", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -527,20 +555,161 @@ fn solve8(m: &mut [[f64; 8]; 8], b: &mut [f64; 8]) -> Option<[f64; 8]> {
 #[derive(Debug, Default)]
 struct FitScratch {
     res: Vec<f32>,
+    /// The reference's sort keys.
+    #[cfg(test)]
     keys: Vec<u32>,
+    /// The samples' basis rows and normal speeds, made once per fit.
+    phi: Vec<[f32; 8]>,
+    speed: Vec<f32>,
+    hist: Vec<u32>,
 }
 
+/// Bins of the residual histogram per pixel of residual (the median's resolution).
+const MEDIAN_BINS_PER_PX: f32 = 256.0;
+/// Bins of the residual histogram (residuals from 4 px on share the last one).
+const MEDIAN_BINS: usize = 1024;
+
+/// Samples accumulated in `f32` before they are added into the `f64` normal
+/// equations.
+const ACC_BLOCK: usize = 256;
+
 /// Robust fit of the planar flow to the samples (IRLS with Tukey weights, scale from
-/// the median absolute residual, starting from no motion). `scratch` holds residuals.
+/// the median absolute residual, starting from `init`'s free terms; the others are
+/// zero). `scratch` holds residuals. The per-frame path: the basis is made once, the
+/// median read from a histogram (to 1/256 px) and the normal equations accumulated in
+/// `f32` blocks; it agrees with [`fit_planar_reference`] to a few 1e-4 (tests).
 #[allow(clippy::needless_range_loop)] // matrix code reads better indexed
 fn fit_planar(
     samples: &[Sample],
     free: &[bool; 8],
+    init: &PlanarFlow,
     iterations: usize,
     scratch: &mut FitScratch,
 ) -> (PlanarFlow, f32) {
-    let mut model = [0.0f32; 8];
     let mut best = PlanarFlow::default();
+    for k in 0..8 {
+        if free[k] {
+            best.a[k] = init.a[k];
+        }
+    }
+    let mut model = best.to_f32();
+    let mut sigma = f32::INFINITY;
+    if samples.len() < 16 {
+        return (best, sigma);
+    }
+    scratch.phi.clear();
+    scratch.speed.clear();
+    for smp in samples {
+        scratch.phi.push(smp.basis());
+        scratch.speed.push(smp.s);
+    }
+    scratch.hist.resize(MEDIAN_BINS, 0);
+    for _ in 0..iterations {
+        // Residuals, and the median of their magnitudes from a histogram.
+        scratch.res.clear();
+        scratch.hist.fill(0);
+        for (phi, &sv) in scratch.phi.iter().zip(&scratch.speed) {
+            let mut p = 0.0f32;
+            for k in 0..8 {
+                p += phi[k] * model[k];
+            }
+            let r = sv - p;
+            scratch.res.push(r);
+            // NaN casts to 0: never in the samples.
+            let bin = ((r.abs() * MEDIAN_BINS_PER_PX) as usize).min(MEDIAN_BINS - 1);
+            scratch.hist[bin] += 1;
+        }
+        let mid = (scratch.res.len() / 2) as u32;
+        let mut below = 0u32;
+        let mut med = (MEDIAN_BINS as f32 - 0.5) / MEDIAN_BINS_PER_PX;
+        for (bin, &n) in scratch.hist.iter().enumerate() {
+            if below + n > mid {
+                med = (bin as f32 + (mid - below) as f32 / n as f32) / MEDIAN_BINS_PER_PX;
+                break;
+            }
+            below += n;
+        }
+        sigma = (1.4826 * med).max(0.02);
+        let inv_c = 1.0 / (4.685 * sigma);
+        let mut m = [[0.0f64; 8]; 8];
+        let mut b = [0.0f64; 8];
+        let mut acc = [[0.0f32; 8]; 8];
+        let mut acc_b = [0.0f32; 8];
+        let mut in_block = 0;
+        let flush = |acc: &mut [[f32; 8]; 8],
+                     acc_b: &mut [f32; 8],
+                     m: &mut [[f64; 8]; 8],
+                     b: &mut [f64; 8]| {
+            for i in 0..8 {
+                for j in 0..8 {
+                    m[i][j] += acc[i][j] as f64;
+                }
+                b[i] += acc_b[i] as f64;
+            }
+            *acc = [[0.0; 8]; 8];
+            *acc_b = [0.0; 8];
+        };
+        for ((phi, &sv), &r) in scratch.phi.iter().zip(&scratch.speed).zip(&scratch.res) {
+            let u = r * inv_c;
+            if u.abs() >= 1.0 || u.is_nan() {
+                continue;
+            }
+            let w = (1.0 - u * u) * (1.0 - u * u);
+            for i in 0..8 {
+                let wi = w * phi[i];
+                for j in 0..8 {
+                    acc[i][j] += wi * phi[j];
+                }
+                acc_b[i] += wi * sv;
+            }
+            in_block += 1;
+            if in_block == ACC_BLOCK {
+                flush(&mut acc, &mut acc_b, &mut m, &mut b);
+                in_block = 0;
+            }
+        }
+        flush(&mut acc, &mut acc_b, &mut m, &mut b);
+        for k in 0..8 {
+            if !free[k] {
+                for j in 0..8 {
+                    m[k][j] = 0.0;
+                    m[j][k] = 0.0;
+                }
+                m[k][k] = 1.0;
+                b[k] = 0.0;
+            }
+        }
+        match solve8(&mut m, &mut b) {
+            Some(x) => {
+                best.a = x;
+                for k in 0..8 {
+                    model[k] = x[k] as f32;
+                }
+            }
+            None => break,
+        }
+    }
+    (best, sigma)
+}
+
+/// The scalar reference of [`fit_planar`]: the exact median (a selection) and `f64`
+/// accumulation of the upper triangle.
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)] // matrix code reads better indexed
+fn fit_planar_reference(
+    samples: &[Sample],
+    free: &[bool; 8],
+    init: &PlanarFlow,
+    iterations: usize,
+    scratch: &mut FitScratch,
+) -> (PlanarFlow, f32) {
+    let mut best = PlanarFlow::default();
+    for k in 0..8 {
+        if free[k] {
+            best.a[k] = init.a[k];
+        }
+    }
+    let mut model = best.to_f32();
     let mut sigma = f32::INFINITY;
     if samples.len() < 16 {
         return (best, sigma);
@@ -716,6 +885,7 @@ pub struct ImoDetector {
     ev_x: Image<f32>,
     ev_y: Image<f32>,
     pool_tmp: Image<f32>,
+    col_acc: Vec<f32>,
     nx: Image<f32>,
     ny: Image<f32>,
     residual: Image<f32>,
@@ -730,6 +900,9 @@ pub struct ImoDetector {
     samples: Vec<Sample>,
     scratch: FitScratch,
     prev_objects: Vec<ImoObject>,
+    prev_ground: PlanarFlow,
+    prev_far: PlanarFlow,
+    have_prev_fit: bool,
 }
 
 impl ImoDetector {
@@ -762,6 +935,7 @@ impl ImoDetector {
             ev_x: Image::new(0, 0),
             ev_y: Image::new(0, 0),
             pool_tmp: Image::new(0, 0),
+            col_acc: Vec::new(),
             nx: Image::new(0, 0),
             ny: Image::new(0, 0),
             residual: Image::new(0, 0),
@@ -776,6 +950,9 @@ impl ImoDetector {
             samples: Vec::new(),
             scratch: FitScratch::default(),
             prev_objects: Vec::with_capacity(MAX_OBJECTS),
+            prev_ground: PlanarFlow::default(),
+            prev_far: PlanarFlow::default(),
+            have_prev_fit: false,
         })
     }
 
@@ -800,6 +977,7 @@ impl ImoDetector {
         self.estimator.reset();
         self.frame_index = 0;
         self.prev_objects.clear();
+        self.have_prev_fit = false;
         self.evidence.fill(0.0);
         self.ev_x.fill(0.0);
         self.ev_y.fill(0.0);
@@ -857,8 +1035,11 @@ impl ImoDetector {
             let n_samples = lw.div_ceil(st) * lh.div_ceil(st);
             self.samples.reserve(n_samples);
             self.scratch.res.reserve(n_samples);
-            self.scratch.keys.reserve(n_samples);
+            self.scratch.phi.reserve(n_samples);
+            self.scratch.speed.reserve(n_samples);
+            self.scratch.hist.resize(MEDIAN_BINS, 0);
             self.row_cost.reserve(lh);
+            self.col_acc.reserve(lw);
             let n_labels = lw * lh / 2 + 2;
             self.parent.reserve(n_labels);
             self.remap.reserve(n_labels);
@@ -935,16 +1116,24 @@ impl ImoDetector {
                     });
                 }
             }
-            let (mut g, sigma) = fit_planar(
-                &self.samples,
-                &GROUND_TERMS,
-                p.fit_iterations,
-                &mut self.scratch,
-            );
+            // Warm: from the previous frame's fields with `warm_iterations`.
+            let warm = p.warm_iterations > 0 && pass == 0 && self.have_prev_fit;
+            let iters = if warm {
+                p.warm_iterations
+            } else {
+                p.fit_iterations
+            };
+            let (g0, f0) = if warm {
+                (self.prev_ground, self.prev_far)
+            } else {
+                (PlanarFlow::default(), PlanarFlow::default())
+            };
+            let (mut g, sigma) =
+                fit_planar(&self.samples, &GROUND_TERMS, &g0, iters, &mut self.scratch);
             if p.far_field && sigma.is_finite() {
                 // Two layers split by a row: the far field above, the ground below.
-                let mut f = PlanarFlow::default();
-                for _ in 0..2 {
+                let mut f = f0;
+                for round in 0..2 {
                     split = best_split(
                         &self.samples,
                         &f.to_f32(),
@@ -954,17 +1143,25 @@ impl ImoDetector {
                         &mut self.row_cost,
                     );
                     let idx = self.samples.partition_point(|s| (s.row as usize) < split);
+                    // Cold fits start from no motion; warm fits from the last estimates.
+                    let (fi, gi) = if warm || round > 0 && p.warm_iterations > 0 {
+                        (f, g)
+                    } else {
+                        (PlanarFlow::default(), PlanarFlow::default())
+                    };
                     f = fit_planar(
                         &self.samples[..idx],
                         &FAR_TERMS,
-                        p.fit_iterations,
+                        &fi,
+                        iters,
                         &mut self.scratch,
                     )
                     .0;
                     g = fit_planar(
                         &self.samples[idx..],
                         &GROUND_TERMS,
-                        p.fit_iterations,
+                        &gi,
+                        iters,
                         &mut self.scratch,
                     )
                     .0;
@@ -972,6 +1169,11 @@ impl ImoDetector {
                 far = f;
             }
             delta = g;
+            if pass == 0 && sigma.is_finite() {
+                self.prev_ground = g;
+                self.prev_far = far;
+                self.have_prev_fit = true;
+            }
             if pass + 1 < p.registration_passes {
                 model.add(&delta);
                 far_total.add(&far);
@@ -1035,23 +1237,37 @@ impl ImoDetector {
         }
         // Pooled residual vectors: coherent motion adds up, the antisymmetric residue of
         // misregistered edges and noise cancel; then the leaky temporal sum.
-        box_mean_in_place(&mut self.viol, &mut self.pool_tmp, p.pool_radius);
-        box_mean_in_place(&mut self.viol_y, &mut self.pool_tmp, p.pool_radius);
+        box_mean_in_place(
+            &mut self.viol,
+            &mut self.pool_tmp,
+            &mut self.col_acc,
+            p.pool_radius,
+        );
+        box_mean_in_place(
+            &mut self.viol_y,
+            &mut self.pool_tmp,
+            &mut self.col_acc,
+            p.pool_radius,
+        );
         // The evidence so far follows the camera (the rounded shift at the centre).
         let (qx, qy) = s.apply(cxc, cyc);
         let shift = ((qx - cxc).round() as isize, (qy - cyc).round() as isize);
         shift_in_place(&mut self.ev_x, &mut self.pool_tmp, shift);
         shift_in_place(&mut self.ev_y, &mut self.pool_tmp, shift);
-        for (((e, ex), ey), (&vx, &vy)) in self
+        let pers_ground = pers * p.ground_decay;
+        for ((((e, ex), ey), (&vx, &vy)), &r) in self
             .evidence
             .as_mut_slice()
             .iter_mut()
             .zip(self.ev_x.as_mut_slice())
             .zip(self.ev_y.as_mut_slice())
             .zip(self.viol.as_slice().iter().zip(self.viol_y.as_slice()))
+            .zip(self.residual.as_slice())
         {
-            *ex = *ex * pers + vx;
-            *ey = *ey * pers + vy;
+            // NaN (no usable gradient) compares false: full memory.
+            let k = if r < tau { pers_ground } else { pers };
+            *ex = *ex * k + vx;
+            *ey = *ey * k + vy;
             *e = (*ex * *ex + *ey * *ey).sqrt();
         }
         // 5. Hysteresis, joined components, objects.
@@ -1355,8 +1571,54 @@ fn shift_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, (dx, dy): (isize, 
 }
 
 /// Mean over the `(2r+1)^2` window (zero outside the image) in place; `tmp` is scratch
-/// of the same size.
-fn box_mean_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, r: usize) {
+/// of the same size, `acc` of one row. The vertical sums run along rows (one running
+/// sum per column, the same additions in the same order as a column walk).
+fn box_mean_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, acc: &mut Vec<f32>, r: usize) {
+    if r == 0 {
+        return;
+    }
+    let (w, h) = img.size();
+    let norm = 1.0 / ((2 * r + 1) * (2 * r + 1)) as f32;
+    for y in 0..h {
+        let (src, dst) = (img.row(y), tmp.row_mut(y));
+        let mut a: f32 = src[..r.min(w)].iter().sum();
+        for x in 0..w {
+            if x + r < w {
+                a += src[x + r];
+            }
+            if x > r {
+                a -= src[x - r - 1];
+            }
+            dst[x] = a;
+        }
+    }
+    acc.clear();
+    acc.resize(w, 0.0);
+    for y in 0..r.min(h) {
+        for (a, &t) in acc.iter_mut().zip(tmp.row(y)) {
+            *a += t;
+        }
+    }
+    for y in 0..h {
+        if y + r < h {
+            for (a, &t) in acc.iter_mut().zip(tmp.row(y + r)) {
+                *a += t;
+            }
+        }
+        if y > r {
+            for (a, &t) in acc.iter_mut().zip(tmp.row(y - r - 1)) {
+                *a -= t;
+            }
+        }
+        for (o, &a) in img.row_mut(y).iter_mut().zip(acc.iter()) {
+            *o = a * norm;
+        }
+    }
+}
+
+/// The column-wise reference of [`box_mean_in_place`].
+#[cfg(test)]
+fn box_mean_reference(img: &mut Image<f32>, tmp: &mut Image<f32>, r: usize) {
     if r == 0 {
         return;
     }
@@ -1672,6 +1934,61 @@ mod tests {
     }
 
     #[test]
+    fn box_mean_matches_the_reference() {
+        for (w, h, r) in [(17, 11, 1), (9, 23, 2), (3, 4, 3), (40, 30, 0)] {
+            let img = Image::from_fn(w, h, |x, y| ((x * 31 + y * 17) % 23) as f32 - 11.0);
+            let (mut a, mut b) = (img.clone(), img.clone());
+            let mut tmp = Image::new(w, h);
+            box_mean_in_place(&mut a, &mut tmp, &mut Vec::new(), r);
+            box_mean_reference(&mut b, &mut tmp, r);
+            assert_eq!(a.as_slice(), b.as_slice(), "{w}x{h} r {r}");
+        }
+    }
+
+    #[test]
+    fn fast_planar_fit_matches_the_reference() {
+        let truth = PlanarFlow {
+            a: [0.8, -0.3, 0.2, -0.4, 0.25, 0.5, 0.3, -0.2],
+        };
+        let mut rng = crate::synthetic::SplitMix64::new(5);
+        let mut samples = Vec::new();
+        for j in 0..64u32 {
+            for i in 0..64 {
+                let (xn, yn) = (i as f32 / 32.0 - 1.0, j as f32 / 32.0 - 1.0);
+                let ang = rng.uniform(0.0, std::f64::consts::TAU) as f32;
+                let (nx, ny) = (ang.cos(), ang.sin());
+                let (u, v) = truth.flow(xn as f64, yn as f64);
+                let noise = rng.uniform(-0.1, 0.1) as f32;
+                let bad = if rng.next_f64() < 0.15 { 1.5 } else { 0.0 };
+                samples.push(Sample {
+                    row: j,
+                    xn,
+                    yn,
+                    nx,
+                    ny,
+                    s: nx * u as f32 + ny * v as f32 + noise + bad,
+                });
+            }
+        }
+        let init = PlanarFlow {
+            a: [0.5, 0.0, 0.0, -0.2, 0.0, 0.3, 0.0, 0.0],
+        };
+        for (free, init, iters) in [
+            (&GROUND_TERMS, PlanarFlow::default(), 4),
+            (&FAR_TERMS, PlanarFlow::default(), 3),
+            (&GROUND_TERMS, init, 2),
+        ] {
+            let mut scratch = FitScratch::default();
+            let (a, sa) = fit_planar(&samples, free, &init, iters, &mut scratch);
+            let (b, sb) = fit_planar_reference(&samples, free, &init, iters, &mut scratch);
+            for (x, y) in a.a.iter().zip(&b.a) {
+                assert!((x - y).abs() < 2e-3, "{:?} vs {:?}", a.a, b.a);
+            }
+            assert!((sa - sb).abs() < 0.01 * sb, "{sa} vs {sb}");
+        }
+    }
+
+    #[test]
     fn planar_fit_recovers_a_planar_field() {
         let truth = PlanarFlow {
             a: [0.4, -0.3, 0.2, -0.1, 0.25, 0.5, 0.3, -0.2],
@@ -1695,7 +2012,13 @@ mod tests {
                 });
             }
         }
-        let (fit, _) = fit_planar(&samples, &GROUND_TERMS, 6, &mut FitScratch::default());
+        let (fit, _) = fit_planar(
+            &samples,
+            &GROUND_TERMS,
+            &PlanarFlow::default(),
+            6,
+            &mut FitScratch::default(),
+        );
         for (f, t) in fit.a.iter().zip(&truth.a) {
             assert!((f - t).abs() < 1e-3, "{:?} vs {:?}", fit.a, truth.a);
         }

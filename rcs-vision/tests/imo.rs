@@ -329,7 +329,7 @@ fn outdoor_f1_table() {
         );
     }
     let fp: usize = (1..=20)
-        .map(|seed| outdoor_static_reports(seed, frames))
+        .map(|seed| outdoor_static_reports(seed, frames, &params))
         .sum();
     println!("scenes without vehicles, seeds 1-20: {fp} objects reported");
     for (m, metric) in ["strict", "heavily occluded vehicles ignored"]
@@ -501,7 +501,7 @@ mod node {
 }
 
 /// Objects reported on frames `4..frames` of an outdoor sequence without vehicles.
-fn outdoor_static_reports(seed: u64, frames: usize) -> usize {
+fn outdoor_static_reports(seed: u64, frames: usize, params: &ImoParams) -> usize {
     use rcs_vision::outdoor::{OutdoorParams, OutdoorScene};
     let scene = OutdoorScene::new(OutdoorParams {
         seed,
@@ -509,7 +509,7 @@ fn outdoor_static_reports(seed: u64, frames: usize) -> usize {
         ..Default::default()
     })
     .unwrap();
-    let mut det = ImoDetector::new(ImoParams::default()).unwrap();
+    let mut det = ImoDetector::new(params.clone()).unwrap();
     let mut out = ImoDetections::new();
     let mut reported = 0;
     for k in 0..frames {
@@ -524,7 +524,7 @@ fn outdoor_static_reports(seed: u64, frames: usize) -> usize {
 #[test]
 fn outdoor_static_scene_seen_from_a_moving_camera() {
     for seed in [2u64, 3] {
-        let n = outdoor_static_reports(seed, 16);
+        let n = outdoor_static_reports(seed, 16, &ImoParams::default());
         assert_eq!(n, 0, "seed {seed}: objects on a scene without vehicles");
     }
 }
@@ -544,8 +544,12 @@ fn outdoor_vehicles_are_found() {
 fn outdoor_error_classes() {
     let params = params_from_env();
     let ignore_occluded = std::env::var("RCS_IMO_OCCLUDED").is_ok_and(|v| v == "ignore");
+    // `RCS_IMO_SEEDS`: `even`, `odd` (the default) or a list such as `5,11`.
     let seeds: Vec<u64> = match std::env::var("RCS_IMO_SEEDS").as_deref() {
         Ok("even") => (2..=20).step_by(2).collect(),
+        Ok(list) if list.split(',').all(|s| s.parse::<u64>().is_ok()) => {
+            list.split(',').filter_map(|s| s.parse().ok()).collect()
+        }
         _ => (1..=20).step_by(2).collect(),
     };
     // Misses: not detected, fragment (overlapping detections all smaller than half
