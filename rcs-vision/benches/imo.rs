@@ -61,6 +61,14 @@ fn benches(c: &mut Criterion) {
     );
     bench_one(
         c,
+        "imo_256x256_warm_fits_1_iteration",
+        ImoParams {
+            warm_iterations: 1,
+            ..Default::default()
+        },
+    );
+    bench_one(
+        c,
         "imo_256x256_stabilized_input",
         ImoParams {
             compensate_rotation: false,
