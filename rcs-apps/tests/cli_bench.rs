@@ -1,11 +1,11 @@
-//! `rcs bench core --json` prints the keys the issue names.
+//! `rcs bench core --json` and `rcs bench record --json` print the keys the issues name.
 
 use std::process::Command;
 
-#[test]
-fn bench_core_json_has_the_named_keys() {
+/// Runs `rcs bench WHAT --json --quick`, checks it succeeded, and parses its output.
+fn bench_json(what: &str) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
-        .args(["bench", "core", "--json", "--quick"])
+        .args(["bench", what, "--json", "--quick"])
         .output()
         .unwrap();
     assert!(
@@ -13,7 +13,12 @@ fn bench_core_json_has_the_named_keys() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn bench_core_json_has_the_named_keys() {
+    let v = bench_json("core");
     for k in [
         "blackboard_write_read_ns",
         "watch_baseline_ns",
@@ -28,16 +33,7 @@ fn bench_core_json_has_the_named_keys() {
 
 #[test]
 fn bench_record_json_has_both_runs_and_the_ratio() {
-    let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
-        .args(["bench", "record", "--json", "--quick"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = bench_json("record");
     for run in [&v["alone"][0], &v["recording"][0]["servo"]] {
         for k in ["p50", "p99", "max"] {
             assert!(run["late_us"][k].is_number(), "{k}: {run}");
