@@ -506,6 +506,22 @@ const GROUND_TERMS: [bool; 8] = [true; 8];
 /// constrained by a band a few rows high).
 const FAR_TERMS: [bool; 8] = [true, true, false, true, true, false, false, false];
 
+/// [`solve8`] with the coefficients not `free` pinned at 0 (their rows and columns
+/// replaced by the identity's).
+fn solve8_free(m: &mut [[f64; 8]; 8], b: &mut [f64; 8], free: &[bool; 8]) -> Option<[f64; 8]> {
+    for k in 0..8 {
+        if !free[k] {
+            m[k] = [0.0; 8];
+            for row in m.iter_mut() {
+                row[k] = 0.0;
+            }
+            m[k][k] = 1.0;
+            b[k] = 0.0;
+        }
+    }
+    solve8(m, b)
+}
+
 /// Solves the symmetric system `m x = b` (upper triangle filled) by Gaussian
 /// elimination with partial pivoting; `None` when singular.
 #[allow(clippy::needless_range_loop)] // matrix code reads better indexed
@@ -669,17 +685,7 @@ fn fit_planar(
             }
         }
         flush(&mut acc, &mut acc_b, &mut m, &mut b);
-        for k in 0..8 {
-            if !free[k] {
-                for j in 0..8 {
-                    m[k][j] = 0.0;
-                    m[j][k] = 0.0;
-                }
-                m[k][k] = 1.0;
-                b[k] = 0.0;
-            }
-        }
-        match solve8(&mut m, &mut b) {
+        match solve8_free(&mut m, &mut b, free) {
             Some(x) => {
                 best.a = x;
                 for k in 0..8 {
@@ -749,17 +755,7 @@ fn fit_planar_reference(
                 b[i] += ri * s.s as f64;
             }
         }
-        for k in 0..8 {
-            if !free[k] {
-                for j in 0..8 {
-                    m[k][j] = 0.0;
-                    m[j][k] = 0.0;
-                }
-                m[k][k] = 1.0;
-                b[k] = 0.0;
-            }
-        }
-        match solve8(&mut m, &mut b) {
+        match solve8_free(&mut m, &mut b, free) {
             Some(x) => {
                 best.a = x;
                 for k in 0..8 {
