@@ -69,6 +69,67 @@ pub fn lock_memory() -> RtOutcome {
     RtOutcome::of("mlockall".into(), mlock())
 }
 
+/// The kernel's real-time throttling budget: `sched_rt_runtime_us` of every
+/// `sched_rt_period_us` (Linux defaults 950,000 of 1,000,000), or `None` when it is off
+/// (`-1`) or unreadable.
+pub fn rt_throttling() -> Option<(u64, u64)> {
+    let read = |name: &str| -> Option<i64> {
+        std::fs::read_to_string(format!("/proc/sys/kernel/{name}"))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    let runtime = read("sched_rt_runtime_us")?;
+    let period = read("sched_rt_period_us")?;
+    if runtime < 0 || period <= 0 || runtime >= period {
+        return None;
+    }
+    Some((runtime as u64, period as u64))
+}
+
+/// Checks a `SCHED_FIFO` level's spin against the kernel's real-time throttling.
+///
+/// A level that spins through `spin` of every `period` is on the CPU at least that
+/// share of the time. When the share reaches the throttling budget
+/// (`budget = Some((runtime_us, period_us))`, from [`rt_throttling`]), the kernel stops
+/// every `SCHED_FIFO` thread of the CPU for the rest of each throttling period: at the
+/// defaults, about 50 ms once a second, which a 1 kHz level sees as 50 overruns in a
+/// row. Returns a refused outcome naming the budget then, `None` when the spin fits.
+pub fn check_spin_budget(
+    spin: std::time::Duration,
+    period: std::time::Duration,
+    budget: Option<(u64, u64)>,
+) -> Option<RtOutcome> {
+    let (runtime_us, rt_period_us) = budget?;
+    let period_ns = period.as_nanos();
+    if period_ns == 0 {
+        return None;
+    }
+    // spin / period >= runtime / rt_period, in integers
+    let spin_ns = spin.as_nanos();
+    if spin_ns * u128::from(rt_period_us) < u128::from(runtime_us) * period_ns {
+        return None;
+    }
+    Some(RtOutcome {
+        request: format!(
+            "an uninterrupted spin of {} us in every {} us period under SCHED_FIFO",
+            spin.as_micros(),
+            period.as_micros()
+        ),
+        granted: false,
+        reason: format!(
+            "the kernel throttles SCHED_FIFO threads that run more than {runtime_us} us of every \
+             {rt_period_us} us (sched_rt_runtime_us, sched_rt_period_us): this level would be \
+             stopped for {} ms each {} ms; expected a spin below {:.0}% of the period (minus the cycle's \
+             own time), or sched_rt_runtime_us set to -1",
+            (rt_period_us - runtime_us) / 1000,
+            rt_period_us / 1000,
+            100.0 * runtime_us as f64 / rt_period_us as f64,
+        ),
+    })
+}
+
 #[cfg(target_os = "linux")]
 fn fifo(priority: u8) -> Result<(), String> {
     use thread_priority::{
@@ -126,6 +187,34 @@ fn mlock() -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_spin_past_the_throttling_budget_is_reported() {
+        use std::time::Duration;
+        let budget = Some((950_000, 1_000_000));
+        let ms = Duration::from_millis(1);
+        // the whole period (never sleeps), and just at the budget
+        for spin in [ms, Duration::from_micros(950)] {
+            let o = check_spin_budget(spin, ms, budget).expect("reported");
+            assert!(!o.granted);
+            assert!(
+                o.reason.contains("950000") && o.reason.contains("50 ms"),
+                "{o}"
+            );
+            assert!(o.request.contains(&spin.as_micros().to_string()), "{o}");
+        }
+        assert_eq!(
+            check_spin_budget(Duration::from_micros(900), ms, budget),
+            None
+        );
+        assert_eq!(
+            check_spin_budget(Duration::from_micros(100), ms, budget),
+            None
+        );
+        // throttling off, or a zero period: nothing to report
+        assert_eq!(check_spin_budget(ms, ms, None), None);
+        assert_eq!(check_spin_budget(ms, Duration::ZERO, budget), None);
+    }
 
     #[test]
     fn requests_are_reported_never_failed() {

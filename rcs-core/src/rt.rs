@@ -6,7 +6,11 @@
 //! system's wake-up is late by ~5-100 us; the spin phase makes the start precise at the
 //! cost of that much CPU per cycle; [`crate::probe`] measures the wake-up latency a spin
 //! must cover). The hierarchy time given
-//! to nodes is the nominal deadline `k * period`, exactly as in simulation.
+//! to nodes is the nominal deadline `k * period`, exactly as in simulation. A
+//! `SCHED_FIFO` level whose spin reaches the kernel's real-time throttling budget (95% of
+//! the time by default) would be stopped for ~50 ms every second: the run reports that
+//! spin as refused in the level's `realtime` outcomes
+//! ([`check_spin_budget`](crate::realtime::check_spin_budget)).
 //!
 //! When a cycle ends after the next deadline the level overran; its
 //! [`OverrunPolicy`] decides: `Skip` jumps to the next future deadline (time stays on
@@ -346,7 +350,18 @@ fn run_level(
         level.realtime.push(crate::realtime::pin_to_cpu(cpu));
     }
     if let Some(p) = level.thread.rt_priority {
-        level.realtime.push(crate::realtime::set_fifo_priority(p));
+        let fifo = crate::realtime::set_fifo_priority(p);
+        let granted = fifo.granted;
+        level.realtime.push(fifo);
+        if granted
+            && let Some(o) = crate::realtime::check_spin_budget(
+                level.spin,
+                level.period.as_duration(),
+                crate::realtime::rt_throttling(),
+            )
+        {
+            level.realtime.push(o);
+        }
     }
     prefault_stack();
     level.stats.late_start_ns.prefault();

@@ -680,6 +680,19 @@ fn execute_with(
     } else {
         let mut ex = RealTimeExecutor::new(h);
         let report = ex.run_for(duration).context("real-time run")?;
+        // a refused real-time request does not stop the run, but the user asked for it
+        let refused = report
+            .memory_lock
+            .iter()
+            .map(|o| ("hierarchy".to_string(), o));
+        let refused = refused.chain(report.diagnostics.levels.iter().flat_map(|l| {
+            l.realtime
+                .iter()
+                .map(move |o| (format!("level {}", l.level), o))
+        }));
+        for (who, o) in refused.filter(|(_, o)| !o.granted) {
+            eprintln!("warning: {who}: {o}");
+        }
         let node_cycles = report.diagnostics.nodes.iter().map(|n| n.cycles).sum();
         Ok((
             Summary {
