@@ -310,6 +310,21 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// Runs `ex` for `secs` with the servo probed (at most 64 overrun records) and
+/// `/proc/stat` sampled every 5 ms: the report and the probe's JSON (causes of overruns).
+fn probed_run(
+    ex: &mut RealTimeExecutor,
+    secs: f64,
+    servo_cpu: Option<usize>,
+) -> anyhow::Result<(rcs_core::RunReport, Value)> {
+    ex.probe(Level::Servo, 64);
+    let sampler = StatSampler::start(Duration::from_millis(5));
+    let r = ex.run_for(Duration::from_secs_f64(secs))?;
+    let samples = sampler.finish();
+    let probe = probe_json(r.probes.first(), &samples, servo_cpu);
+    Ok((r, probe))
+}
+
 /// Runs `rcs bench record`.
 pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let rt = RtOptions::of(args);
@@ -328,13 +343,14 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         ..RecordOptions::default()
     };
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let servo_cpu = rt.thread(0).cpu;
     let load_before = load_average();
     let (mut alone, mut recording) = (Vec::new(), Vec::new());
     let (mut p99_ratios, mut p50_ratios) = (Vec::new(), Vec::new());
     let mut realtime = Value::Null;
     for round in 0..args.rounds.max(1) {
         let mut ex = RealTimeExecutor::new(servo_hierarchy(spin, rt)?);
-        let a = ex.run_for(Duration::from_secs_f64(secs))?;
+        let (a, probe_a) = probed_run(&mut ex, secs, servo_cpu)?;
         let la = a.diagnostics.levels[0].clone();
         realtime = json!({"servo": la.realtime, "memory_lock": a.memory_lock});
 
@@ -353,7 +369,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         };
         let rec = HierarchyRecorder::start(&h, &path, config, &enc, &options)?;
         let mut ex = RealTimeExecutor::new(h);
-        let b = ex.run_for(Duration::from_secs_f64(secs))?;
+        let (b, probe_b) = probed_run(&mut ex, secs, servo_cpu)?;
         drop(ex);
         let report = rec.finish();
         let _ = std::fs::remove_file(&path);
@@ -368,9 +384,12 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let mb_s = |bytes: u64| bytes as f64 / 1e6 / b.wall_time_s;
         p99_ratios.push(lb.late_start_us.p99 / la.late_start_us.p99);
         p50_ratios.push(lb.late_start_us.p50 / la.late_start_us.p50);
-        alone.push(servo_json(&la));
+        let mut a_json = servo_json(&la);
+        a_json["servo_probe"] = probe_a;
+        alone.push(a_json);
         recording.push(json!({
             "servo": servo_json(&lb),
+            "servo_probe": probe_b,
             "late_p99_ratio": lb.late_start_us.p99 / la.late_start_us.p99,
             "image_mb_s": mb_s(image_bytes),
             "encoded_mb_s": mb_s(report.message_bytes),
