@@ -82,7 +82,7 @@ pub struct LevelConfig {
     /// Overrun policy in real time (default `Skip`).
     pub overrun: OverrunPolicy,
     /// Final busy-wait before each real-time deadline (default 100 us for servo, 0
-    /// above).
+    /// above; sized at run time when `thread.auto_spin`).
     pub spin: Option<Duration>,
     /// Real-time thread set-up of this level (see [`crate::realtime`]).
     pub thread: ThreadOptions,
@@ -98,6 +98,10 @@ pub struct ThreadOptions {
     pub rt_priority: Option<u8>,
     /// Pin the thread to this CPU (0-based; file field `cpu`).
     pub cpu: Option<usize>,
+    /// Size the level's final spin from its thread's measured wake-up latency at the
+    /// start of each real-time run, instead of the configured `spin` (file:
+    /// `spin_us: auto`; see [`crate::rt::auto_spin`]).
+    pub auto_spin: bool,
 }
 
 /// One blackboard entry's options as written (entries need not be listed: every wired

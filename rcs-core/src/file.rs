@@ -11,6 +11,7 @@
 //!     seed: 7,
 //!     fault_policy: RestartNode,            // HaltLevel | RestartNode | SafeStop
 //!     levels: [
+//!         // spin_us: auto sizes the spin from measured wake-up latency at each real-time start
 //!         (level: Servo, period_ms: 1.0, overrun: Skip, spin_us: 100, rt_priority: 80, cpu: 1),
 //!         (level: Prim, rate_hz: 20),       // or period_ns; none: the default period
 //!     ],
@@ -733,19 +734,23 @@ fn level(c: &mut Conv<'_>, v: &Val) -> Option<LevelConfig> {
                 Some(n) => out.thread.cpu = Some(n as usize),
                 None => ok = false,
             },
-            "spin_us" => match c.float(fv, k) {
-                Some(us) if us.is_finite() && (0.0..=1e6).contains(&us) => {
+            "spin_us" => match &fv.v {
+                V::Ident(a) if a == "auto" => out.thread.auto_spin = true,
+                V::Num { f: us, .. } if us.is_finite() && (0.0..=1e6).contains(us) => {
                     out.spin = Some(Duration::from_nanos((us * 1e3) as u64));
                 }
-                Some(us) => {
+                V::Num { f: us, .. } => {
                     c.err(
                         fv.start,
                         "bad-spin",
-                        format!("`spin_us`: {us} is not between 0 and 1000000"),
+                        format!("`spin_us`: {us} is not between 0 and 1000000 (or `auto`)"),
                     );
                     ok = false;
                 }
-                None => ok = false,
+                _ => {
+                    c.wrong(fv, k, "a number of microseconds or `auto`");
+                    ok = false;
+                }
             },
             _ => {}
         }

@@ -229,6 +229,55 @@ fn spin_until(deadline: u64) {
     }
 }
 
+/// Wake-ups measured by [`calibrate_spin`]: one per period, for about 100 ms.
+const CALIBRATION_SPAN_NS: u64 = 100_000_000;
+
+/// Sizes a level's final spin from its thread's measured wake-up latency: sleeps
+/// (absolute, as the cycles do) once per `period` for about 100 ms (16 to 256 wake-ups)
+/// and returns [`auto_spin`] of the lateness with an outcome that reports it. Runs on
+/// the level's thread after its pinning and priority, before the start line.
+fn calibrate_spin(period: Duration) -> (Duration, crate::realtime::RtOutcome) {
+    let p = (period.as_nanos() as u64).max(1);
+    let n = (CALIBRATION_SPAN_NS / p).clamp(16, 256) as usize;
+    let mut late = Vec::with_capacity(n);
+    let mut target = mono_ns() + p;
+    for _ in 0..n {
+        sleep_until_ns(target);
+        late.push(mono_ns().saturating_sub(target));
+        target += p;
+    }
+    let spin = auto_spin(&mut late, period);
+    let pct = |q: f64| late[((late.len() as f64 * q).ceil() as usize).clamp(1, late.len()) - 1];
+    let outcome = crate::realtime::RtOutcome {
+        request: format!(
+            "auto spin: {} wake-ups late p50 {:.1} us, p99 {:.1} us, max {:.1} us -> spin {} us",
+            late.len(),
+            pct(0.5) as f64 / 1e3,
+            pct(0.99) as f64 / 1e3,
+            pct(1.0) as f64 / 1e3,
+            spin.as_micros()
+        ),
+        granted: true,
+        reason: String::new(),
+    };
+    (spin, outcome)
+}
+
+/// The spin that covers measured wake-up lateness `late_ns` (sorted in place): twice
+/// its 99th percentile plus 20 us, at least 20 us and at most a quarter of `period`
+/// (a wake-up later than that is a stall no spin should pay for every cycle; the
+/// probe counts those).
+pub fn auto_spin(late_ns: &mut [u64], period: Duration) -> Duration {
+    const FLOOR_NS: u64 = 20_000;
+    let cap = (period.as_nanos() as u64 / 4).max(FLOOR_NS);
+    late_ns.sort_unstable();
+    let p99 = match late_ns.len() {
+        0 => 0,
+        n => late_ns[((n as f64 * 0.99).ceil() as usize).clamp(1, n) - 1],
+    };
+    Duration::from_nanos(p99.saturating_mul(2).saturating_add(FLOOR_NS).min(cap))
+}
+
 /// Touches `STACK_PREFAULT` bytes of the calling thread's stack, so that its cycles do
 /// not take first-touch page faults (without `mlockall`, or before it applies).
 #[inline(never)]
@@ -349,24 +398,30 @@ fn run_level(
     if let Some(cpu) = level.thread.cpu {
         level.realtime.push(crate::realtime::pin_to_cpu(cpu));
     }
+    let mut fifo = false;
     if let Some(p) = level.thread.rt_priority {
-        let fifo = crate::realtime::set_fifo_priority(p);
-        let granted = fifo.granted;
-        level.realtime.push(fifo);
-        if granted
-            && let Some(o) = crate::realtime::check_spin_budget(
-                level.spin,
-                level.period.as_duration(),
-                crate::realtime::rt_throttling(),
-            )
-        {
-            level.realtime.push(o);
-        }
+        let outcome = crate::realtime::set_fifo_priority(p);
+        fifo = outcome.granted;
+        level.realtime.push(outcome);
     }
     prefault_stack();
     level.stats.late_start_ns.prefault();
     level.stats.exec_ns.prefault();
     let period = level.period.as_nanos();
+    if level.thread.auto_spin {
+        let (spin, outcome) = calibrate_spin(level.period.as_duration());
+        level.spin = spin;
+        level.realtime.push(outcome);
+    }
+    if fifo
+        && let Some(o) = crate::realtime::check_spin_budget(
+            level.spin,
+            level.period.as_duration(),
+            crate::realtime::rt_throttling(),
+        )
+    {
+        level.realtime.push(o);
+    }
     let spin = level.spin.as_nanos() as u64;
     let mut probe = run
         .probe
@@ -448,6 +503,64 @@ mod tests {
     };
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn auto_spin_covers_the_99th_percentile_within_bounds() {
+        let ms = Duration::from_millis(1);
+        // 100 wake-ups, 1..=100 us late: p99 is 99 us -> 2 * 99 + 20 = 218, capped at 250
+        let mut late: Vec<u64> = (1..=100).rev().map(|us| us * 1000).collect();
+        assert_eq!(auto_spin(&mut late, ms), Duration::from_micros(218));
+        assert!(late.windows(2).all(|w| w[0] <= w[1]), "sorted in place");
+        // one stall of 5 ms among quick wake-ups does not set the spin
+        let mut late = vec![5_000u64; 199];
+        late.push(5_000_000);
+        assert_eq!(auto_spin(&mut late, ms), Duration::from_micros(30));
+        // slow wake-ups: capped at a quarter of the period
+        let mut late = vec![900_000u64; 64];
+        assert_eq!(auto_spin(&mut late, ms), Duration::from_micros(250));
+        // nothing measured, or a tiny period: the floor
+        assert_eq!(auto_spin(&mut [], ms), Duration::from_micros(20));
+        let mut late = vec![1_000_000u64; 16];
+        assert_eq!(
+            auto_spin(&mut late, Duration::from_micros(10)),
+            Duration::from_micros(20)
+        );
+    }
+
+    #[test]
+    fn an_auto_spin_level_reports_the_spin_it_measured() {
+        let h = HierarchyConfig::new("auto")
+            .level_config(LevelConfig {
+                level: Level::Servo,
+                period: PeriodSpec::Millis(1.0),
+                overrun: OverrunPolicy::Skip,
+                spin: None,
+                thread: crate::config::ThreadOptions {
+                    auto_spin: true,
+                    ..Default::default()
+                },
+                loc: None,
+            })
+            .node(NodeConfig::kind("c", "counter", Level::Servo).wire("out", "n"))
+            .build(&Registry::with_builtins())
+            .unwrap();
+        let mut ex = RealTimeExecutor::new(h);
+        let report = ex.run_for(Duration::from_millis(20)).unwrap();
+        let rt = &report.diagnostics.levels[0].realtime;
+        let auto = rt
+            .iter()
+            .find(|o| o.request.starts_with("auto spin"))
+            .expect("reported");
+        assert!(auto.granted, "{auto}");
+        let us: u64 = auto
+            .request
+            .rsplit("spin ")
+            .next()
+            .and_then(|t| t.trim_end_matches(" us").parse().ok())
+            .expect("the chosen spin in us");
+        assert!((20..=250).contains(&us), "{auto}");
+        assert!(report.diagnostics.levels[0].cycles > 0);
+    }
 
     #[test]
     fn skip_counts_only_deadlines_before_the_end() {

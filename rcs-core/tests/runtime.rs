@@ -384,3 +384,32 @@ fn real_time_setup_from_the_file_is_tried_and_reported() {
     assert!(servo.cycles > 0);
     assert!(report.diagnostics.levels[1].realtime.is_empty());
 }
+
+#[test]
+fn spin_us_auto_sizes_the_spin_at_the_start_of_the_run() {
+    let text = r#"Hierarchy(
+    name: "auto_spin",
+    levels: [(level: Servo, period_ms: 1.0, spin_us: auto), (level: Prim, period_ms: 10.0)],
+    nodes: [(name: "s", kind: "counter", level: Servo, wires: {"out": "s"})],
+)"#;
+    let h = load_str(text, None, &Registry::with_builtins()).unwrap();
+    let mut rt = RealTimeExecutor::new(h);
+    let report = rt.run_for(Duration::from_millis(20)).unwrap();
+    let servo = &report.diagnostics.levels[0];
+    let auto: Vec<_> = servo
+        .realtime
+        .iter()
+        .filter(|o| o.request.starts_with("auto spin:"))
+        .collect();
+    assert_eq!(auto.len(), 1, "{:?}", servo.realtime);
+    assert!(
+        auto[0].granted && auto[0].request.contains("wake-ups"),
+        "{}",
+        auto[0]
+    );
+    assert!(servo.cycles > 0);
+    assert!(
+        report.diagnostics.levels[1].realtime.is_empty(),
+        "only where asked"
+    );
+}

@@ -37,6 +37,11 @@ pub struct Args {
     /// Final spin before each servo deadline, us.
     #[arg(long, default_value_t = 100.0)]
     pub spin_us: f64,
+    /// Size the servo's spin from its measured wake-up latency at the start of each run
+    /// (the file's `spin_us: auto`) instead of `--spin-us`; the chosen spin is reported
+    /// in the servo's `realtime` outcomes.
+    #[arg(long)]
+    pub auto_spin: bool,
     /// Also run 200 nodes over 4 levels in real time for this many seconds (0: skip).
     #[arg(long, default_value_t = 0.0)]
     pub soak_s: f64,
@@ -73,6 +78,7 @@ pub(crate) struct RtOptions {
     pub(crate) rt_priority: Option<u8>,
     pub(crate) pin: bool,
     pub(crate) lock_memory: bool,
+    pub(crate) auto_spin: bool,
 }
 
 impl RtOptions {
@@ -82,6 +88,7 @@ impl RtOptions {
             rt_priority: args.rt_priority,
             pin: args.pin,
             lock_memory: args.lock_memory,
+            auto_spin: args.auto_spin,
         }
     }
 
@@ -99,6 +106,7 @@ impl RtOptions {
                     (index - 1) % (cpus - 1)
                 }
             }),
+            auto_spin: self.auto_spin && index == 0,
         }
     }
 }
@@ -239,15 +247,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (watch, watch_cpu) = watch_ns(iters, batches);
 
     let spin = Duration::from_nanos((args.spin_us.max(0.0) * 1e3) as u64);
-    let rt_opts = RtOptions {
-        rt_priority: args.rt_priority,
-        pin: args.pin,
-        lock_memory: args.lock_memory,
-    };
+    let rt_opts = RtOptions::of(&args);
     let none = RtOptions {
         rt_priority: None,
         pin: false,
         lock_memory: false,
+        auto_spin: false,
     };
     let jitter_s = if args.quick { 0.2 } else { args.jitter_s };
     let servo = levels(HierarchyConfig::new("servo"), spin, false, rt_opts)
