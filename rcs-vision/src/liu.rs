@@ -72,7 +72,10 @@ use crate::flow::Flow;
 use crate::hermite::{FILTER_COUNT, HermiteBank, conv_h, conv_v, derivative_index};
 use crate::image::{Image, ImageView, check_size};
 use crate::kernels::{downsample2_into, half_size, sample_bilinear};
+use dt_fill::DtFill;
 use serde::Deserialize;
+
+mod dt_fill;
 
 /// The local motion model fitted in each neighbourhood.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
@@ -83,6 +86,19 @@ pub enum MotionModel {
     TranslationExpansion,
     /// The full first-order (affine) model (u0, v0, ux, uy, vx, vy).
     Affine,
+}
+
+/// How the low-confidence flow is filled in from its confident neighbours.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FillMethod {
+    /// A normalized convolution on a bilateral grid over position and intensity (Chen,
+    /// Paris and Durand 2007); its cost grows with the grid's cells.
+    #[default]
+    Grid,
+    /// Gastal and Oliveira's domain-transform recursive filter at pixel resolution
+    /// (`fill_passes` row-then-column iterations); a fixed cost per pixel.
+    DomainTransform,
 }
 
 /// Parameters of [`Liu`]. `Default` is the paper's real-time setting (five frames,
@@ -126,8 +142,21 @@ pub struct LiuParams {
     /// Range scale of the fill-in (grey levels): an intensity step of `fill_sigma` is as
     /// far as `fill_scale` pixels of distance.
     pub fill_sigma: f32,
-    /// Recursive-filter iterations of the fill-in (1 to 5; more is closer to a Gaussian).
+    /// Rounds of the fill-in's blend (1 to 5): each pixel keeps its confidence's share
+    /// of its own flow and takes the rest from the filtered neighbourhood, again and
+    /// again.
     pub fill_iterations: usize,
+    /// The fill-in's filter.
+    pub fill_method: FillMethod,
+    /// Row-then-column iterations per round of the domain-transform fill-in (1 to 3;
+    /// more is closer to a Gaussian).
+    pub fill_passes: usize,
+    /// Standard deviation (pixels) of the Gaussian that smooths the intensity image
+    /// before the domain-transform fill-in measures its steps (0: none), so texture and
+    /// noise do not stop the fill-in as edges do.
+    pub fill_guide_sigma: f32,
+    /// Warp-and-refit passes per level above the finest (0: `warps`).
+    pub coarse_warps: usize,
     /// 3x3 median of the flow after every warp pass (before the next warp), as in Sun,
     /// Roth and Black's "Secrets of optical flow".
     pub pass_median: bool,
@@ -158,6 +187,10 @@ impl Default for LiuParams {
             fill_scale: 4.0,
             fill_sigma: 10.0,
             fill_iterations: 3,
+            fill_method: FillMethod::Grid,
+            fill_passes: 1,
+            fill_guide_sigma: 2.0,
+            coarse_warps: 0,
             pass_median: true,
             min_confidence: 0.0,
             median_radius: 1,
@@ -168,7 +201,7 @@ impl Default for LiuParams {
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
 window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
-fill_sigma, fill_iterations, pass_median, min_confidence, median_radius, \
+fill_sigma, fill_iterations, fill_method, fill_passes, fill_guide_sigma, coarse_warps, pass_median, min_confidence, median_radius, \
 temporal_smoothing";
 
 pub(crate) fn parse_value<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
@@ -247,6 +280,23 @@ impl LiuParams {
                 "must be 0 to 15",
             ));
         }
+        if !(1..=dt_fill::MAX_PASSES).contains(&self.fill_passes) {
+            return Err(invalid("fill_passes", self.fill_passes, "must be 1 to 3"));
+        }
+        if !(self.fill_guide_sigma.is_finite() && (0.0..=8.0).contains(&self.fill_guide_sigma)) {
+            return Err(invalid(
+                "fill_guide_sigma",
+                self.fill_guide_sigma,
+                "must be 0 to 8",
+            ));
+        }
+        if self.coarse_warps > 10 {
+            return Err(invalid(
+                "coarse_warps",
+                self.coarse_warps,
+                "must be 0 to 10",
+            ));
+        }
         if !(1..=8).contains(&self.levels) {
             return Err(invalid("levels", self.levels, "must be 1 to 8"));
         }
@@ -315,6 +365,22 @@ impl LiuParams {
             "fill_scale" => self.fill_scale = parse_value("fill_scale", value)?,
             "fill_sigma" => self.fill_sigma = parse_value("fill_sigma", value)?,
             "fill_iterations" => self.fill_iterations = parse_value("fill_iterations", value)?,
+            "fill_method" => {
+                self.fill_method = match value.trim() {
+                    "grid" => FillMethod::Grid,
+                    "domain_transform" => FillMethod::DomainTransform,
+                    _ => {
+                        return Err(invalid(
+                            "fill_method",
+                            value,
+                            "must be grid or domain_transform",
+                        ));
+                    }
+                }
+            }
+            "fill_passes" => self.fill_passes = parse_value("fill_passes", value)?,
+            "fill_guide_sigma" => self.fill_guide_sigma = parse_value("fill_guide_sigma", value)?,
+            "coarse_warps" => self.coarse_warps = parse_value("coarse_warps", value)?,
             "pass_median" => self.pass_median = parse_value("pass_median", value)?,
             "min_confidence" => self.min_confidence = parse_value("min_confidence", value)?,
             "median_radius" => self.median_radius = parse_value("median_radius", value)?,
@@ -705,6 +771,7 @@ pub struct Liu {
     prev: Flow,
     has_prev: bool,
     fill: GridFill,
+    dt: DtFill,
     scratch: Vec<f32>,
 }
 
@@ -780,6 +847,13 @@ impl Liu {
             prev: Flow::new(0, 0),
             has_prev: false,
             fill: GridFill::new(params.fill_scale, params.fill_sigma, params.fill_iterations),
+            dt: DtFill::new(
+                params.fill_scale,
+                params.fill_sigma,
+                params.fill_iterations,
+                params.fill_passes,
+                params.fill_guide_sigma,
+            ),
             scratch: Vec::new(),
             params,
         })
@@ -910,9 +984,17 @@ impl Liu {
                 std::mem::swap(&mut self.v, &mut self.v2);
             }
             if self.params.fill_scale > 0.0 {
-                self.fill.prepare(&self.pyr[l][t / 2]);
+                match self.params.fill_method {
+                    FillMethod::Grid => self.fill.prepare(&self.pyr[l][t / 2]),
+                    FillMethod::DomainTransform => self.dt.prepare(&self.pyr[l][t / 2]),
+                }
             }
-            for pass in 0..self.params.warps {
+            let warps = if l > finest && self.params.coarse_warps > 0 {
+                self.params.coarse_warps
+            } else {
+                self.params.warps
+            };
+            for pass in 0..warps {
                 let zero = l == coarsest && pass == 0;
                 self.level_pass(l, zero)?;
             }
@@ -1025,7 +1107,10 @@ impl Liu {
                 *v = k * *v + (1.0 - k) * self.v2.as_slice()[i];
             }
         } else {
-            self.fill.apply(&mut self.u, &mut self.v, &self.conf);
+            match self.params.fill_method {
+                FillMethod::Grid => self.fill.apply(&mut self.u, &mut self.v, &self.conf),
+                FillMethod::DomainTransform => self.dt.apply(&mut self.u, &mut self.v, &self.conf),
+            }
         }
         if self.params.pass_median {
             median3_into(&self.u, &mut self.u2, &mut self.scratch);
@@ -1346,6 +1431,8 @@ struct GridFill {
     uv_tmp: Vec<[f32; 2]>,
     c: Vec<f32>,
     c_tmp: Vec<f32>,
+    /// One plane of the blur.
+    plane: Vec<f32>,
     /// Per pixel: `(1 - c) / (sliced confidence)`, the same in every round.
     inv: Vec<f32>,
 }
@@ -1364,6 +1451,7 @@ impl GridFill {
             uv_tmp: Vec::new(),
             c: Vec::new(),
             c_tmp: Vec::new(),
+            plane: Vec::new(),
             inv: Vec::new(),
         }
     }
@@ -1468,12 +1556,19 @@ impl GridFill {
             blur_grid(
                 self.uv.as_flattened_mut(),
                 self.uv_tmp.as_flattened_mut(),
+                &mut self.plane,
                 2,
                 [gw, gh, gz],
             );
             std::mem::swap(&mut self.uv, &mut self.uv_tmp);
             if first {
-                blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
+                blur_grid(
+                    &mut self.c,
+                    &mut self.c_tmp,
+                    &mut self.plane,
+                    1,
+                    [gw, gh, gz],
+                );
                 std::mem::swap(&mut self.c, &mut self.c_tmp);
             }
             let (guv, gc) = (&self.uv, &self.c);
@@ -1547,10 +1642,69 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
 
 /// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid of `lanes` interleaved
 /// values per cell along its three axes (zero outside), into `tmp` (of the same size; `g`
-/// is left as scratch). Each axis is one contiguous pass over the whole grid: the grid's margin cells
-/// (first and last along every axis) are zero before the pass along their axis, so the
-/// wrap-around between rows and planes adds nothing.
-fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
+/// is left as scratch), plane by plane: each intensity plane is blurred along x (into
+/// `plane`, resized as needed) and y (back in place) just before the z pass needs it, so
+/// the three planes the z pass reads are in cache and the grid is read and written once.
+/// The same sums in the same order as [`blur_grid_reference`], so the same result.
+fn blur_grid(
+    g: &mut [f32],
+    tmp: &mut [f32],
+    plane: &mut Vec<f32>,
+    lanes: usize,
+    [gw, gh, gz]: [usize; 3],
+) {
+    let p = gw * gh * lanes;
+    let len = p * gz;
+    if len == 0 {
+        return;
+    }
+    let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
+    plane.resize(p, 0.0);
+    let mut blur_xy = |g: &mut [f32], z: usize| {
+        let cells = &mut g[z * p..(z + 1) * p];
+        axis_pass(cells, plane, lanes);
+        axis_pass(plane, cells, gw * lanes);
+    };
+    blur_xy(g, 0);
+    for z in 0..gz {
+        if z + 1 < gz {
+            blur_xy(g, z + 1);
+        }
+        let out = &mut tmp[z * p..(z + 1) * p];
+        let cur = &g[z * p..(z + 1) * p];
+        match (z > 0, z + 1 < gz) {
+            (true, true) => {
+                let (prev, next) = (&g[(z - 1) * p..z * p], &g[(z + 1) * p..(z + 2) * p]);
+                for (((o, &c), &a), &b) in out.iter_mut().zip(cur).zip(prev).zip(next) {
+                    *o = 0.5 * c + 0.25 * (a + b);
+                }
+            }
+            (false, true) => {
+                let next = &g[p..2 * p];
+                for ((o, &c), &b) in out.iter_mut().zip(cur).zip(next) {
+                    *o = 0.5 * c + 0.25 * b;
+                }
+            }
+            (true, false) => {
+                let prev = &g[(z - 1) * p..z * p];
+                for ((o, &c), &a) in out.iter_mut().zip(cur).zip(prev) {
+                    *o = 0.5 * c + 0.25 * a;
+                }
+            }
+            (false, false) => {
+                for (o, &c) in out.iter_mut().zip(cur) {
+                    *o = 0.5 * c;
+                }
+            }
+        }
+    }
+}
+
+/// The reference of [`blur_grid`]: each axis one contiguous pass over the whole grid
+/// (the grid's margin cells, first and last along every axis, are zero before the pass
+/// along their axis, so the wrap-around between rows and planes adds nothing).
+#[cfg(test)]
+fn blur_grid_reference(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
     let len = gw * gh * gz * lanes;
     let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
     axis_pass(g, tmp, lanes);
@@ -1741,6 +1895,33 @@ mod tests {
         let y = solve3_scaled([4.0, 0.0, 0.0, 1.0, 0.0, 0.0], [8.0, 3.0, 1.0]);
         assert!((y[0] - 2.0).abs() < 1e-4 && (y[1] - 3.0).abs() < 1e-4 && y[2] == 0.0);
         assert_eq!(solve3_scaled([0.0; 6], [1.0; 3]), [0.0; 3]);
+    }
+
+    #[test]
+    fn plane_by_plane_grid_blur_matches_the_reference() {
+        let mut rng = crate::synthetic::SplitMix64::new(5);
+        for dims in [[3, 3, 3], [5, 4, 3], [9, 7, 6], [4, 6, 12]] {
+            for lanes in [1, 2] {
+                let len = dims.iter().product::<usize>() * lanes;
+                // Zero margins, as the splat leaves them.
+                let mut g = vec![0.0f32; len];
+                for z in 1..dims[2] - 1 {
+                    for y in 1..dims[1] - 1 {
+                        for x in 1..dims[0] - 1 {
+                            for l in 0..lanes {
+                                g[((z * dims[1] + y) * dims[0] + x) * lanes + l] =
+                                    rng.uniform(-3.0, 3.0) as f32;
+                            }
+                        }
+                    }
+                }
+                let (mut a, mut b) = (g.clone(), g);
+                let (mut ta, mut tb) = (vec![0.0; len], vec![0.0; len]);
+                blur_grid(&mut a, &mut ta, &mut Vec::new(), lanes, dims);
+                blur_grid_reference(&mut b, &mut tb, lanes, dims);
+                assert_eq!(ta, tb, "{dims:?} x {lanes}");
+            }
+        }
     }
 
     #[test]
