@@ -228,47 +228,16 @@ pub(crate) fn conv_h(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]
 /// Vertical correlation of a row-major `w x h` buffer with `k` (replicated borders),
 /// folded like [`conv_h`].
 pub(crate) fn conv_v(src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
-    if parity(k).is_none() {
+    let Some(sign) = parity(k) else {
         return conv_v_general(src, dst, w, h, k);
-    }
-    conv_v_rows(src, 0, dst, 0..h, w, h, k);
-}
-
-/// Rows `rows` of [`conv_v`] of a `w x h` image of which `src` holds only the rows from
-/// `src_y0` on (at least those the output rows read, borders replicated), into `dst`
-/// (rows `rows` only, from its start). The window kernels and the Hermite filters are
-/// (anti)symmetric (folded); any other kernel is correlated tap by tap.
-pub(crate) fn conv_v_rows(
-    src: &[f32],
-    src_y0: usize,
-    dst: &mut [f32],
-    rows: std::ops::Range<usize>,
-    w: usize,
-    h: usize,
-    k: &[f32],
-) {
+    };
     let r = k.len() / 2;
     let row = |y: isize| {
-        let y = y.clamp(0, h as isize - 1) as usize - src_y0;
+        let y = y.clamp(0, h as isize - 1) as usize;
         &src[y * w..(y + 1) * w]
     };
-    let y0 = rows.start;
-    let Some(sign) = parity(k) else {
-        for y in rows {
-            let out = &mut dst[(y - y0) * w..(y - y0 + 1) * w];
-            for (i, &c) in k.iter().enumerate() {
-                let src = row(y as isize + i as isize - r as isize);
-                if i == 0 {
-                    out.iter_mut().zip(src).for_each(|(o, &s)| *o = c * s);
-                } else {
-                    out.iter_mut().zip(src).for_each(|(o, &s)| *o += c * s);
-                }
-            }
-        }
-        return;
-    };
-    for y in rows {
-        let out = &mut dst[(y - y0) * w..(y - y0 + 1) * w];
+    for y in 0..h {
+        let out = &mut dst[y * w..(y + 1) * w];
         let c0 = k[r];
         for (o, &s) in out.iter_mut().zip(row(y as isize)) {
             *o = c0 * s;
@@ -650,28 +619,6 @@ mod tests {
                 for (p, q) in a.iter().zip(&b) {
                     assert!((p - q).abs() < 1e-3 * (1.0 + q.abs()), "{p} vs {q} ({k:?})");
                 }
-            }
-        }
-    }
-
-    #[test]
-    fn row_ranges_of_the_vertical_pass_match_the_whole_pass() {
-        let (w, h) = (11, 17);
-        let src: Vec<f32> = (0..w * h).map(|i| ((i * 29) % 97) as f32 - 40.0).collect();
-        for k in [
-            hermite_kernel(0, 1, 1.0).unwrap(),
-            hermite_kernel(1, 2, 1.0).unwrap(),
-            hermite_kernel(2, 3, 0.8).unwrap(),
-            vec![0.2, 0.5, 0.1],
-        ] {
-            let r = k.len() / 2;
-            let mut whole = vec![0.0; w * h];
-            conv_v(&src, &mut whole, w, h, &k);
-            for (y0, y1) in [(0usize, 4usize), (3, 9), (12, 17), (0, 17), (16, 17)] {
-                let (a, b) = (y0.saturating_sub(r), (y1 + r).min(h));
-                let mut part = vec![0.0; (y1 - y0) * w];
-                conv_v_rows(&src[a * w..b * w], a, &mut part, y0..y1, w, h, &k);
-                assert_eq!(part, whole[y0 * w..y1 * w], "rows {y0}..{y1}");
             }
         }
     }

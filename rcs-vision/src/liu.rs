@@ -69,7 +69,7 @@
 
 use crate::error::{Result, VisionError};
 use crate::flow::Flow;
-use crate::hermite::{FILTER_COUNT, HermiteBank, conv_h, conv_v_rows, derivative_index};
+use crate::hermite::{FILTER_COUNT, HermiteBank, conv_h, conv_v, derivative_index};
 use crate::image::{Image, ImageView, check_size};
 use crate::kernels::{downsample2_into, half_size, sample_bilinear};
 use dt_fill::DtFill;
@@ -1134,16 +1134,11 @@ impl Liu {
             2 => products::<2>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
             _ => products::<3>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
         }
-        // Row strips: the window moments of STRIP rows at a time (from the products'
-        // rows they need), then the fit of those rows, so the 21 moment rows stay in cache.
-        const STRIP: usize = 8;
-        let r = self.params.window_radius;
-        let (strip, halo) = (STRIP.min(h), (STRIP + 2 * r).min(h));
         for m in &mut self.mom {
-            m.resize(w, strip);
+            m.resize(w, h);
         }
         for hb in &mut self.hbuf {
-            hb.resize(w, halo);
+            hb.resize(w, h);
         }
         // (product, horizontal kernels needed, [(h kernel, v kernel, destination)]).
         const PLAN: [(usize, Steps); 10] = [
@@ -1161,50 +1156,79 @@ impl Liu {
             (PCD, &[(0, 0, PCD)]),
             (PDD, &[(0, 0, PDD)]),
         ];
-        let tau = self.params.confidence_scale;
-        let inv_rho2 = 1.0 / (self.params.residual_scale * self.params.residual_scale);
-        let mut y0 = 0;
-        while y0 < h {
-            let y1 = (y0 + STRIP).min(h);
-            let (ya, yb) = (y0.saturating_sub(r), (y1 + r).min(h));
-            for (p, steps) in PLAN {
-                let mut done = [false; 3];
-                for &(hk, vk, dst) in steps {
-                    if !done[hk] {
-                        conv_h(
-                            &self.prods[p].as_slice()[ya * w..yb * w],
-                            &mut self.hbuf[hk].as_mut_slice()[..(yb - ya) * w],
-                            w,
-                            yb - ya,
-                            &self.wk[hk],
-                        );
-                        done[hk] = true;
-                    }
-                    conv_v_rows(
-                        &self.hbuf[hk].as_slice()[..(yb - ya) * w],
-                        ya,
-                        &mut self.mom[dst].as_mut_slice()[..(y1 - y0) * w],
-                        y0..y1,
+        for (p, steps) in PLAN {
+            let mut done = [false; 3];
+            for &(hk, vk, dst) in steps {
+                if !done[hk] {
+                    conv_h(
+                        self.prods[p].as_slice(),
+                        self.hbuf[hk].as_mut_slice(),
                         w,
                         h,
-                        &self.wk[vk],
+                        &self.wk[hk],
                     );
+                    done[hk] = true;
                 }
+                conv_v(
+                    self.hbuf[hk].as_slice(),
+                    self.mom[dst].as_mut_slice(),
+                    w,
+                    h,
+                    &self.wk[vk],
+                );
             }
-            let out = y0 * w..y1 * w;
-            fit_rows(
-                &self.mom,
-                (y1 - y0) * w,
-                [
-                    &mut self.conf.as_mut_slice()[out.clone()],
-                    &mut self.u2.as_mut_slice()[out.clone()],
-                    &mut self.v2.as_mut_slice()[out.clone()],
-                    &mut self.expansion.as_mut_slice()[out],
-                ],
-                tau,
-                inv_rho2,
-            );
-            y0 = y1;
+        }
+        let tau = self.params.confidence_scale;
+        let inv_rho2 = 1.0 / (self.params.residual_scale * self.params.residual_scale);
+        let g = |k: usize| &self.mom[k].as_slice()[..n];
+        let (paa, pab, pbb, pac, pbc, pcc, pad, pbd, pcd, pdd) = (
+            g(PAA),
+            g(PAB),
+            g(PBB),
+            g(PAC),
+            g(PBC),
+            g(PCC),
+            g(PAD),
+            g(PBD),
+            g(PCD),
+            g(PDD),
+        );
+        let (wx_aa, wx_ab, wx_ac, wx_ad, wy_ab, wy_bb, wy_bc, wy_bd) = (
+            g(WX_AA),
+            g(WX_AB),
+            g(WX_AC),
+            g(WX_AD),
+            g(WY_AB),
+            g(WY_BB),
+            g(WY_BC),
+            g(WY_BD),
+        );
+        let (wxx_aa, wxy_ab, wyy_bb) = (g(WXX_AA), g(WXY_AB), g(WYY_BB));
+        let conf = &mut self.conf.as_mut_slice()[..n];
+        let u2 = &mut self.u2.as_mut_slice()[..n];
+        let v2 = &mut self.v2.as_mut_slice()[..n];
+        let ex = &mut self.expansion.as_mut_slice()[..n];
+        for i in 0..n {
+            let n11 = paa[i];
+            let n12 = pab[i];
+            let n22 = pbb[i];
+            let n13 = wx_aa[i] + wy_ab[i] + pac[i];
+            let n23 = wx_ab[i] + wy_bb[i] + pbc[i];
+            let n33 =
+                wxx_aa[i] + 2.0 * wxy_ab[i] + wyy_bb[i] + 2.0 * (wx_ac[i] + wy_bc[i]) + pcc[i];
+            let r = [-pad[i], -pbd[i], -(wx_ad[i] + wy_bd[i] + pcd[i])];
+            let x = solve3_scaled([n11, n12, n13, n22, n23, n33], r);
+            let (du, dv, s) = (x[0], x[1], x[2]);
+            let lmin = min_eigenvalue_2x2_f32(n11, n12, n22);
+            // Residual of the fit, as a velocity variance: how well the model explains
+            // the derivatives (large across motion boundaries).
+            let resid = (pdd[i] - (du * r[0] + dv * r[1] + s * r[2])).max(0.0);
+            let rel = resid / (n11 + n22 + 1e-9);
+            let fit = 1.0 / (1.0 + rel * inv_rho2);
+            conf[i] = fit * lmin / (lmin + tau);
+            u2[i] = du.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
+            v2[i] = dv.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
+            ex[i] = s;
         }
     }
 
@@ -1304,58 +1328,6 @@ impl Liu {
                 self.expansion.as_mut_slice()[i] = s as f32;
             }
         }
-    }
-}
-
-/// The translation-plus-expansion fit of the first `n` pixels of the window moments
-/// `mom` (see [`Liu::fit_fast`]): confidence, increments and expansion into `out`.
-fn fit_rows(mom: &[Image<f32>], n: usize, out: [&mut [f32]; 4], tau: f32, inv_rho2: f32) {
-    let g = |k: usize| &mom[k].as_slice()[..n];
-    let (paa, pab, pbb, pac, pbc, pcc, pad, pbd, pcd, pdd) = (
-        g(PAA),
-        g(PAB),
-        g(PBB),
-        g(PAC),
-        g(PBC),
-        g(PCC),
-        g(PAD),
-        g(PBD),
-        g(PCD),
-        g(PDD),
-    );
-    let (wx_aa, wx_ab, wx_ac, wx_ad, wy_ab, wy_bb, wy_bc, wy_bd) = (
-        g(WX_AA),
-        g(WX_AB),
-        g(WX_AC),
-        g(WX_AD),
-        g(WY_AB),
-        g(WY_BB),
-        g(WY_BC),
-        g(WY_BD),
-    );
-    let (wxx_aa, wxy_ab, wyy_bb) = (g(WXX_AA), g(WXY_AB), g(WYY_BB));
-    let [conf, u2, v2, ex] = out;
-    let (conf, u2, v2, ex) = (&mut conf[..n], &mut u2[..n], &mut v2[..n], &mut ex[..n]);
-    for i in 0..n {
-        let n11 = paa[i];
-        let n12 = pab[i];
-        let n22 = pbb[i];
-        let n13 = wx_aa[i] + wy_ab[i] + pac[i];
-        let n23 = wx_ab[i] + wy_bb[i] + pbc[i];
-        let n33 = wxx_aa[i] + 2.0 * wxy_ab[i] + wyy_bb[i] + 2.0 * (wx_ac[i] + wy_bc[i]) + pcc[i];
-        let r = [-pad[i], -pbd[i], -(wx_ad[i] + wy_bd[i] + pcd[i])];
-        let x = solve3_scaled([n11, n12, n13, n22, n23, n33], r);
-        let (du, dv, s) = (x[0], x[1], x[2]);
-        let lmin = min_eigenvalue_2x2_f32(n11, n12, n22);
-        // Residual of the fit, as a velocity variance: how well the model explains
-        // the derivatives (large across motion boundaries).
-        let resid = (pdd[i] - (du * r[0] + dv * r[1] + s * r[2])).max(0.0);
-        let rel = resid / (n11 + n22 + 1e-9);
-        let fit = 1.0 / (1.0 + rel * inv_rho2);
-        conf[i] = fit * lmin / (lmin + tau);
-        u2[i] = du.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
-        v2[i] = dv.clamp(-MAX_INCREMENT_F32, MAX_INCREMENT_F32);
-        ex[i] = s;
     }
 }
 
