@@ -32,7 +32,8 @@
 //! were), a coarse-to-fine pyramid with warping for motions above a pixel (`levels`,
 //! `warps`), after every pass a confidence-weighted, edge-aware fill-in (a normalized
 //! convolution on a bilateral grid over position and intensity, `fill_*`: every pixel
-//! gets a flow, 100% density) and a 3x3 median of the flow (`pass_median`), a median
+//! gets a flow, 100% density; `fill_method = domain_transform` filters at pixel
+//! resolution instead, by Gastal and Oliveira's recursive filter, see `liu/dt_fill.rs`) and a 3x3 median of the flow (`pass_median`), a median
 //! post-filter, and temporal smoothing of the output stream. Pixels are marked invalid
 //! only when `min_confidence > 0`.
 //!
@@ -45,7 +46,10 @@
 //! diagonally scaled normal equations (tested against the direct `f64` fit kept as the
 //! reference, which also serves the affine model). The fill-in costs a fixed amount per pixel whatever its scale; on small
 //! images (64x64) it is the largest stage, and `fill_iterations = 1` or `fill_scale = 0`
-//! (a blend with the 3x3 median) trade accuracy for speed.
+//! (a blend with the 3x3 median) trade accuracy for speed, and so does the domain-transform
+//! fill-in (`fill_method = domain_transform`: about 40% less CPU at 316x252 and 35% at
+//! 64x64, but RubberWhale 5.15 degrees at best, with `fill_scale = 8`, `fill_sigma = 5`,
+//! against the grid's 4.99), and fewer passes at the coarse level (`coarse_warps`).
 //!
 //! # Use
 //!
@@ -1431,8 +1435,6 @@ struct GridFill {
     uv_tmp: Vec<[f32; 2]>,
     c: Vec<f32>,
     c_tmp: Vec<f32>,
-    /// One plane of the blur.
-    plane: Vec<f32>,
     /// Per pixel: `(1 - c) / (sliced confidence)`, the same in every round.
     inv: Vec<f32>,
 }
@@ -1451,7 +1453,6 @@ impl GridFill {
             uv_tmp: Vec::new(),
             c: Vec::new(),
             c_tmp: Vec::new(),
-            plane: Vec::new(),
             inv: Vec::new(),
         }
     }
@@ -1556,19 +1557,12 @@ impl GridFill {
             blur_grid(
                 self.uv.as_flattened_mut(),
                 self.uv_tmp.as_flattened_mut(),
-                &mut self.plane,
                 2,
                 [gw, gh, gz],
             );
             std::mem::swap(&mut self.uv, &mut self.uv_tmp);
             if first {
-                blur_grid(
-                    &mut self.c,
-                    &mut self.c_tmp,
-                    &mut self.plane,
-                    1,
-                    [gw, gh, gz],
-                );
+                blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
                 std::mem::swap(&mut self.c, &mut self.c_tmp);
             }
             let (guv, gc) = (&self.uv, &self.c);
@@ -1642,69 +1636,10 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
 
 /// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid of `lanes` interleaved
 /// values per cell along its three axes (zero outside), into `tmp` (of the same size; `g`
-/// is left as scratch), plane by plane: each intensity plane is blurred along x (into
-/// `plane`, resized as needed) and y (back in place) just before the z pass needs it, so
-/// the three planes the z pass reads are in cache and the grid is read and written once.
-/// The same sums in the same order as [`blur_grid_reference`], so the same result.
-fn blur_grid(
-    g: &mut [f32],
-    tmp: &mut [f32],
-    plane: &mut Vec<f32>,
-    lanes: usize,
-    [gw, gh, gz]: [usize; 3],
-) {
-    let p = gw * gh * lanes;
-    let len = p * gz;
-    if len == 0 {
-        return;
-    }
-    let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
-    plane.resize(p, 0.0);
-    let mut blur_xy = |g: &mut [f32], z: usize| {
-        let cells = &mut g[z * p..(z + 1) * p];
-        axis_pass(cells, plane, lanes);
-        axis_pass(plane, cells, gw * lanes);
-    };
-    blur_xy(g, 0);
-    for z in 0..gz {
-        if z + 1 < gz {
-            blur_xy(g, z + 1);
-        }
-        let out = &mut tmp[z * p..(z + 1) * p];
-        let cur = &g[z * p..(z + 1) * p];
-        match (z > 0, z + 1 < gz) {
-            (true, true) => {
-                let (prev, next) = (&g[(z - 1) * p..z * p], &g[(z + 1) * p..(z + 2) * p]);
-                for (((o, &c), &a), &b) in out.iter_mut().zip(cur).zip(prev).zip(next) {
-                    *o = 0.5 * c + 0.25 * (a + b);
-                }
-            }
-            (false, true) => {
-                let next = &g[p..2 * p];
-                for ((o, &c), &b) in out.iter_mut().zip(cur).zip(next) {
-                    *o = 0.5 * c + 0.25 * b;
-                }
-            }
-            (true, false) => {
-                let prev = &g[(z - 1) * p..z * p];
-                for ((o, &c), &a) in out.iter_mut().zip(cur).zip(prev) {
-                    *o = 0.5 * c + 0.25 * a;
-                }
-            }
-            (false, false) => {
-                for (o, &c) in out.iter_mut().zip(cur) {
-                    *o = 0.5 * c;
-                }
-            }
-        }
-    }
-}
-
-/// The reference of [`blur_grid`]: each axis one contiguous pass over the whole grid
-/// (the grid's margin cells, first and last along every axis, are zero before the pass
-/// along their axis, so the wrap-around between rows and planes adds nothing).
-#[cfg(test)]
-fn blur_grid_reference(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
+/// is left as scratch). Each axis is one contiguous pass over the whole grid: the grid's margin cells
+/// (first and last along every axis) are zero before the pass along their axis, so the
+/// wrap-around between rows and planes adds nothing.
+fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
     let len = gw * gh * gz * lanes;
     let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
     axis_pass(g, tmp, lanes);
@@ -1895,33 +1830,6 @@ mod tests {
         let y = solve3_scaled([4.0, 0.0, 0.0, 1.0, 0.0, 0.0], [8.0, 3.0, 1.0]);
         assert!((y[0] - 2.0).abs() < 1e-4 && (y[1] - 3.0).abs() < 1e-4 && y[2] == 0.0);
         assert_eq!(solve3_scaled([0.0; 6], [1.0; 3]), [0.0; 3]);
-    }
-
-    #[test]
-    fn plane_by_plane_grid_blur_matches_the_reference() {
-        let mut rng = crate::synthetic::SplitMix64::new(5);
-        for dims in [[3, 3, 3], [5, 4, 3], [9, 7, 6], [4, 6, 12]] {
-            for lanes in [1, 2] {
-                let len = dims.iter().product::<usize>() * lanes;
-                // Zero margins, as the splat leaves them.
-                let mut g = vec![0.0f32; len];
-                for z in 1..dims[2] - 1 {
-                    for y in 1..dims[1] - 1 {
-                        for x in 1..dims[0] - 1 {
-                            for l in 0..lanes {
-                                g[((z * dims[1] + y) * dims[0] + x) * lanes + l] =
-                                    rng.uniform(-3.0, 3.0) as f32;
-                            }
-                        }
-                    }
-                }
-                let (mut a, mut b) = (g.clone(), g);
-                let (mut ta, mut tb) = (vec![0.0; len], vec![0.0; len]);
-                blur_grid(&mut a, &mut ta, &mut Vec::new(), lanes, dims);
-                blur_grid_reference(&mut b, &mut tb, lanes, dims);
-                assert_eq!(ta, tb, "{dims:?} x {lanes}");
-            }
-        }
     }
 
     #[test]
