@@ -1862,6 +1862,38 @@ mod tests {
     }
 
     #[test]
+    fn domain_transform_fill_and_coarse_warps_recover_an_affine_motion() {
+        let seq = SyntheticSequence::new(
+            Texture::standard(9),
+            Affine2([1.01, 0.008, -0.05, -0.006, 0.995, 0.1]),
+            48,
+            48,
+        );
+        let f = frames(&seq, 5);
+        let views: Vec<_> = f.iter().map(|f| f.view()).collect();
+        let mut p = LiuParams::default();
+        for (k, v) in [
+            ("fill_method", "domain_transform"),
+            ("fill_scale", "8"),
+            ("fill_sigma", "5"),
+            ("coarse_warps", "3"),
+        ] {
+            p.set(k, v).unwrap();
+        }
+        let flow = estimate(&p, &views, 2).unwrap();
+        let truth = seq.flow();
+        for y in 6..42 {
+            for x in 6..42 {
+                let ((u, v), (tu, tv)) = (flow.get(x, y).unwrap(), truth.get(x, y).unwrap());
+                assert!((u - tu).abs() < 0.05 && (v - tv).abs() < 0.05, "({x}, {y})");
+            }
+        }
+        assert!(p.set("fill_method", "box").is_err());
+        p.fill_passes = 4;
+        assert!(p.validate().is_err());
+    }
+
+    #[test]
     fn parameters_set_validate_and_reject() {
         let mut p = LiuParams::default();
         p.set("support", "7").unwrap();
