@@ -32,7 +32,8 @@
 //! were), a coarse-to-fine pyramid with warping for motions above a pixel (`levels`,
 //! `warps`), after every pass a confidence-weighted, edge-aware fill-in (a normalized
 //! convolution on a bilateral grid over position and intensity, `fill_*`: every pixel
-//! gets a flow, 100% density) and a 3x3 median of the flow (`pass_median`), a median
+//! gets a flow, 100% density; `fill_method = domain_transform` filters at pixel
+//! resolution instead, by Gastal and Oliveira's recursive filter, see `liu/dt_fill.rs`) and a 3x3 median of the flow (`pass_median`), a median
 //! post-filter, and temporal smoothing of the output stream. Pixels are marked invalid
 //! only when `min_confidence > 0`.
 //!
@@ -45,7 +46,10 @@
 //! diagonally scaled normal equations (tested against the direct `f64` fit kept as the
 //! reference, which also serves the affine model). The fill-in costs a fixed amount per pixel whatever its scale; on small
 //! images (64x64) it is the largest stage, and `fill_iterations = 1` or `fill_scale = 0`
-//! (a blend with the 3x3 median) trade accuracy for speed.
+//! (a blend with the 3x3 median) trade accuracy for speed, and so does the domain-transform
+//! fill-in (`fill_method = domain_transform`: about 40% less CPU at 316x252 and 35% at
+//! 64x64, but RubberWhale 5.15 degrees at best, with `fill_scale = 8`, `fill_sigma = 5`,
+//! against the grid's 4.99), and fewer passes at the coarse level (`coarse_warps`).
 //!
 //! # Use
 //!
@@ -72,7 +76,10 @@ use crate::flow::Flow;
 use crate::hermite::{FILTER_COUNT, HermiteBank, conv_h, conv_v, derivative_index};
 use crate::image::{Image, ImageView, check_size};
 use crate::kernels::{downsample2_into, half_size, sample_bilinear};
+use dt_fill::DtFill;
 use serde::Deserialize;
+
+mod dt_fill;
 
 /// The local motion model fitted in each neighbourhood.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
@@ -83,6 +90,19 @@ pub enum MotionModel {
     TranslationExpansion,
     /// The full first-order (affine) model (u0, v0, ux, uy, vx, vy).
     Affine,
+}
+
+/// How the low-confidence flow is filled in from its confident neighbours.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FillMethod {
+    /// A normalized convolution on a bilateral grid over position and intensity (Chen,
+    /// Paris and Durand 2007); its cost grows with the grid's cells.
+    #[default]
+    Grid,
+    /// Gastal and Oliveira's domain-transform recursive filter at pixel resolution
+    /// (`fill_passes` row-then-column iterations); a fixed cost per pixel.
+    DomainTransform,
 }
 
 /// Parameters of [`Liu`]. `Default` is the paper's real-time setting (five frames,
@@ -126,8 +146,21 @@ pub struct LiuParams {
     /// Range scale of the fill-in (grey levels): an intensity step of `fill_sigma` is as
     /// far as `fill_scale` pixels of distance.
     pub fill_sigma: f32,
-    /// Recursive-filter iterations of the fill-in (1 to 5; more is closer to a Gaussian).
+    /// Rounds of the fill-in's blend (1 to 5): each pixel keeps its confidence's share
+    /// of its own flow and takes the rest from the filtered neighbourhood, again and
+    /// again.
     pub fill_iterations: usize,
+    /// The fill-in's filter.
+    pub fill_method: FillMethod,
+    /// Row-then-column iterations per round of the domain-transform fill-in (1 to 3;
+    /// more is closer to a Gaussian).
+    pub fill_passes: usize,
+    /// Standard deviation (pixels) of the Gaussian that smooths the intensity image
+    /// before the domain-transform fill-in measures its steps (0: none), so texture and
+    /// noise do not stop the fill-in as edges do.
+    pub fill_guide_sigma: f32,
+    /// Warp-and-refit passes per level above the finest (0: `warps`).
+    pub coarse_warps: usize,
     /// 3x3 median of the flow after every warp pass (before the next warp), as in Sun,
     /// Roth and Black's "Secrets of optical flow".
     pub pass_median: bool,
@@ -158,6 +191,10 @@ impl Default for LiuParams {
             fill_scale: 4.0,
             fill_sigma: 10.0,
             fill_iterations: 3,
+            fill_method: FillMethod::Grid,
+            fill_passes: 1,
+            fill_guide_sigma: 2.0,
+            coarse_warps: 0,
             pass_median: true,
             min_confidence: 0.0,
             median_radius: 1,
@@ -168,7 +205,7 @@ impl Default for LiuParams {
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
 window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
-fill_sigma, fill_iterations, pass_median, min_confidence, median_radius, \
+fill_sigma, fill_iterations, fill_method, fill_passes, fill_guide_sigma, coarse_warps, pass_median, min_confidence, median_radius, \
 temporal_smoothing";
 
 pub(crate) fn parse_value<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
@@ -247,6 +284,23 @@ impl LiuParams {
                 "must be 0 to 15",
             ));
         }
+        if !(1..=dt_fill::MAX_PASSES).contains(&self.fill_passes) {
+            return Err(invalid("fill_passes", self.fill_passes, "must be 1 to 3"));
+        }
+        if !(self.fill_guide_sigma.is_finite() && (0.0..=8.0).contains(&self.fill_guide_sigma)) {
+            return Err(invalid(
+                "fill_guide_sigma",
+                self.fill_guide_sigma,
+                "must be 0 to 8",
+            ));
+        }
+        if self.coarse_warps > 10 {
+            return Err(invalid(
+                "coarse_warps",
+                self.coarse_warps,
+                "must be 0 to 10",
+            ));
+        }
         if !(1..=8).contains(&self.levels) {
             return Err(invalid("levels", self.levels, "must be 1 to 8"));
         }
@@ -315,6 +369,22 @@ impl LiuParams {
             "fill_scale" => self.fill_scale = parse_value("fill_scale", value)?,
             "fill_sigma" => self.fill_sigma = parse_value("fill_sigma", value)?,
             "fill_iterations" => self.fill_iterations = parse_value("fill_iterations", value)?,
+            "fill_method" => {
+                self.fill_method = match value.trim() {
+                    "grid" => FillMethod::Grid,
+                    "domain_transform" => FillMethod::DomainTransform,
+                    _ => {
+                        return Err(invalid(
+                            "fill_method",
+                            value,
+                            "must be grid or domain_transform",
+                        ));
+                    }
+                }
+            }
+            "fill_passes" => self.fill_passes = parse_value("fill_passes", value)?,
+            "fill_guide_sigma" => self.fill_guide_sigma = parse_value("fill_guide_sigma", value)?,
+            "coarse_warps" => self.coarse_warps = parse_value("coarse_warps", value)?,
             "pass_median" => self.pass_median = parse_value("pass_median", value)?,
             "min_confidence" => self.min_confidence = parse_value("min_confidence", value)?,
             "median_radius" => self.median_radius = parse_value("median_radius", value)?,
@@ -705,6 +775,7 @@ pub struct Liu {
     prev: Flow,
     has_prev: bool,
     fill: GridFill,
+    dt: DtFill,
     scratch: Vec<f32>,
 }
 
@@ -780,6 +851,13 @@ impl Liu {
             prev: Flow::new(0, 0),
             has_prev: false,
             fill: GridFill::new(params.fill_scale, params.fill_sigma, params.fill_iterations),
+            dt: DtFill::new(
+                params.fill_scale,
+                params.fill_sigma,
+                params.fill_iterations,
+                params.fill_passes,
+                params.fill_guide_sigma,
+            ),
             scratch: Vec::new(),
             params,
         })
@@ -910,9 +988,17 @@ impl Liu {
                 std::mem::swap(&mut self.v, &mut self.v2);
             }
             if self.params.fill_scale > 0.0 {
-                self.fill.prepare(&self.pyr[l][t / 2]);
+                match self.params.fill_method {
+                    FillMethod::Grid => self.fill.prepare(&self.pyr[l][t / 2]),
+                    FillMethod::DomainTransform => self.dt.prepare(&self.pyr[l][t / 2]),
+                }
             }
-            for pass in 0..self.params.warps {
+            let warps = if l > finest && self.params.coarse_warps > 0 {
+                self.params.coarse_warps
+            } else {
+                self.params.warps
+            };
+            for pass in 0..warps {
                 let zero = l == coarsest && pass == 0;
                 self.level_pass(l, zero)?;
             }
@@ -1025,7 +1111,10 @@ impl Liu {
                 *v = k * *v + (1.0 - k) * self.v2.as_slice()[i];
             }
         } else {
-            self.fill.apply(&mut self.u, &mut self.v, &self.conf);
+            match self.params.fill_method {
+                FillMethod::Grid => self.fill.apply(&mut self.u, &mut self.v, &self.conf),
+                FillMethod::DomainTransform => self.dt.apply(&mut self.u, &mut self.v, &self.conf),
+            }
         }
         if self.params.pass_median {
             median3_into(&self.u, &mut self.u2, &mut self.scratch);
@@ -1770,6 +1859,38 @@ mod tests {
                 assert!((v.get(x, y) - 0.5).abs() < 1e-3);
             }
         }
+    }
+
+    #[test]
+    fn domain_transform_fill_and_coarse_warps_recover_an_affine_motion() {
+        let seq = SyntheticSequence::new(
+            Texture::standard(9),
+            Affine2([1.01, 0.008, -0.05, -0.006, 0.995, 0.1]),
+            48,
+            48,
+        );
+        let f = frames(&seq, 5);
+        let views: Vec<_> = f.iter().map(|f| f.view()).collect();
+        let mut p = LiuParams::default();
+        for (k, v) in [
+            ("fill_method", "domain_transform"),
+            ("fill_scale", "8"),
+            ("fill_sigma", "5"),
+            ("coarse_warps", "3"),
+        ] {
+            p.set(k, v).unwrap();
+        }
+        let flow = estimate(&p, &views, 2).unwrap();
+        let truth = seq.flow();
+        for y in 6..42 {
+            for x in 6..42 {
+                let ((u, v), (tu, tv)) = (flow.get(x, y).unwrap(), truth.get(x, y).unwrap());
+                assert!((u - tu).abs() < 0.05 && (v - tv).abs() < 0.05, "({x}, {y})");
+            }
+        }
+        assert!(p.set("fill_method", "box").is_err());
+        p.fill_passes = 4;
+        assert!(p.validate().is_err());
     }
 
     #[test]
