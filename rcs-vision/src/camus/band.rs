@@ -217,6 +217,11 @@ pub(super) struct Bands {
     /// Per ring slot, the pair frame: pair row `q` holds padded band row `q` entering
     /// and row `q - p` leaving (zero for `q < p`), at `(q * pw + x) * PL + 2 lane`.
     pairs: Vec<Vec<u8>>,
+    /// Per ring slot, the start-up pairs: row `q` holds padded band rows `q` and `q + 1`
+    /// (both entering), so the start-up rows of the column sums go two at a time.
+    doubles: Vec<Vec<u8>>,
+    /// Rows of `doubles`: `2r + p - 2`.
+    drows: usize,
     /// Column sums per delay, column and grid offset, `L` lanes each.
     v: Vec<u16>,
     /// The winners per output column `x`: best SAD so far, delay, then the SADs of
@@ -242,6 +247,7 @@ impl Bands {
         let b = height.div_ceil(L);
         let rows = b + (ph - height);
         let prows = b + 2 * geo.r + geo.patch - 1;
+        let drows = 2 * geo.r + geo.patch - 2;
         let maps = geo.depth * geo.offsets;
         let n = strip * L;
         Self {
@@ -253,6 +259,8 @@ impl Bands {
             ph,
             plain: vec![0; rows * pw * L],
             pairs: vec![vec![0; prows * pw * PL]; slots],
+            doubles: vec![vec![0; drows * pw * PL]; slots],
+            drows,
             v: vec![0; (strip + geo.patch - 1) * maps * L],
             win: vec![0; (geo.offsets + 2) * n],
             u: vec![0.0; n],
@@ -287,7 +295,8 @@ impl Bands {
         }
         let dst = &mut self.pairs[slot];
         let p = self.patch;
-        for q in 0..self.prows {
+        // Rows below `p - 1` are only read through `doubles` (the start-up rows).
+        for q in p - 1..self.prows {
             let out = &mut dst[q * row_len * 2..(q + 1) * row_len * 2];
             let entering = &self.plain[q * row_len..(q + 1) * row_len];
             if q >= p {
@@ -299,6 +308,13 @@ impl Bands {
                     o[1] = 0;
                 }
             }
+        }
+        let dst = &mut self.doubles[slot];
+        for q in 0..self.drows {
+            let out = &mut dst[q * row_len * 2..(q + 1) * row_len * 2];
+            let upper = &self.plain[q * row_len..(q + 1) * row_len];
+            let lower = &self.plain[(q + 1) * row_len..(q + 2) * row_len];
+            zip_rows(upper, lower, out);
         }
     }
 
@@ -321,7 +337,10 @@ impl Bands {
         let mut x0 = 0;
         while x0 < w {
             let sw = strip.min(w - x0);
-            for i in 1 - p..self.b as isize {
+            // The start-up rows `1 - p..0` (an even count: `p` is odd) two at a time,
+            // from the double rows; then the output rows.
+            let rows = (1 - p..0).step_by(2).chain(0..self.b as isize);
+            for i in rows {
                 // SAFETY: SSE4.1 (and AVX2 for the AVX2 build) is available (checked
                 // above); `row` and `estimate` check their bounds.
                 unsafe {
@@ -428,10 +447,21 @@ impl Bands {
         assert!(qc >= r && qc + r < self.prows && x0 + cols + 2 * r <= pw);
         for &slot in &ages[..=depth] {
             assert!(self.pairs[slot].len() >= self.prows * pw * PL);
+            assert!(self.doubles[slot].len() >= self.drows * pw * PL);
         }
+        // The start-up rows read double rows `qc - r ..= qc + r` too.
+        assert!(i >= 0 || (qc + r < self.drows && (i + p as isize) % 2 == 1));
+        let frames = if i < 0 { &self.doubles } else { &self.pairs };
         let first = i == 1 - p as isize;
+        // Start-up rows come in twos (band rows `i` and `i + 1`, both entering).
         let warm = i < 0;
-        let leave: i8 = if i <= 0 { 0 } else { -1 };
+        let leave: i8 = if warm {
+            1
+        } else if i == 0 {
+            0
+        } else {
+            -1
+        };
         let at = |q: usize, x: usize| (q * pw + x) * PL;
         // SAFETY (of the raw accesses): pair positions inside the rows and columns
         // checked above; column sums below `depth * kstride`; winners below `sw * L`
@@ -444,10 +474,10 @@ impl Bands {
             let ld = |q: *const u16| _mm_loadu_si128(q.cast());
             let ld8 = |q: *const u8| _mm_loadu_si128(q.cast());
             let st = |q: *mut u16, v: __m128i| _mm_storeu_si128(q.cast(), v);
-            let cur = self.pairs[ages[0]].as_ptr().add(at(qc, x0 + r));
+            let cur = frames[ages[0]].as_ptr().add(at(qc, x0 + r));
             let win = self.win.as_mut_ptr();
             for (k, &slot) in ages.iter().enumerate().take(depth + 1).skip(1) {
-                let prev = self.pairs[slot].as_ptr();
+                let prev = frames[slot].as_ptr();
                 // Per grid row, the pair under window column 0 at `dx = -r`; grid
                 // column `dxi` (`dx = dxi - r`) is `dxi * PL` bytes before it.
                 let prow: [*const u8; SIDE] =
