@@ -32,9 +32,13 @@
 //! the fit. A minimum inside the grid gets an equiangular (V-shaped) fit with its two
 //! neighbours. A minimum on the edge (`|d| = search_radius`) has only its inner
 //! neighbour on the far side: a V through the three outermost samples says whether the
-//! displacement falls short of or beyond `d`, and the one-sided V with a zero floor
-//! through the two nearest samples says how far (the SAD of a patch grows more slowly
-//! than linearly at larger displacements, so the nearest samples are the reliable ones).
+//! displacement falls short of or beyond `d`, and the one-sided V through the two
+//! nearest samples says how far (the SAD of a patch grows more slowly than linearly at
+//! larger displacements, so the nearest samples are the reliable ones). That V's floor
+//! is the other axis's share of the SADs (an axis's profile is taken at the other
+//! axis's best offset, which misses by the other axis's residual, as oblique motion
+//! leaves): half the difference of the other profile's neighbours when its minimum is
+//! inside the grid, else zero.
 //! The velocity is `(d + delta) / k` (times the subsampling factor), computed as one
 //! rounded division of exact integers: the fits are kept as numerator and denominator.
 //!
@@ -656,15 +660,39 @@ impl GridFit {
         } else {
             0.0
         };
-        (self.axis(&fx[..side]), self.axis(&fy[..side]), conf)
+        let (fx, fy) = (&fx[..side], &fy[..side]);
+        (self.axis(fx, fy), self.axis(fy, fx), conf)
     }
 
-    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f`, as a
-    /// numerator and a positive denominator: `d + delta == num / den` exactly, with
-    /// `delta` the fit's offset clamped to -0.5..=0.5. The velocity is then one rounded
-    /// division, `num * scale / (den * k)` (all exact integers or halves in f32).
+    /// The share of the other axis in the SADs of an axis's profile, from that other
+    /// axis's profile `other`: the profile of one axis is taken at the best offset of
+    /// the other, which still misses the true position by the other axis's residual, so
+    /// every sample holds that residual's SAD too. With the other minimum inside its
+    /// grid, the V through it and its neighbours puts that share at `|minus - plus| / 2`
+    /// (the minimum minus the V's vertex; at most the minimum). With it on the edge the
+    /// share is unknown: zero.
     #[inline]
-    fn axis(&self, f: &[f32]) -> (f32, f32) {
+    fn floor(&self, other: &[f32]) -> f32 {
+        let mut w = 0;
+        for (i, &v) in other.iter().enumerate() {
+            if v < other[w] {
+                w = i;
+            }
+        }
+        if w > 0 && w < 2 * self.r {
+            (0.5 * (other[w - 1] - other[w + 1]).abs()).min(other[w])
+        } else {
+            0.0
+        }
+    }
+
+    /// Sub-pixel position (grid units, centre 0) of the minimum of profile `f` (`other`:
+    /// the other axis's profile), as a numerator and a positive denominator: `d + delta
+    /// == num / den` exactly, with `delta` the fit's offset clamped to -0.5..=0.5. The
+    /// velocity is then one rounded division, `num * scale / (den * k)` (all exact
+    /// integers or halves in f32).
+    #[inline]
+    fn axis(&self, f: &[f32], other: &[f32]) -> (f32, f32) {
         let r = self.r;
         let mut w = 0;
         for (i, &v) in f.iter().enumerate() {
@@ -684,16 +712,19 @@ impl GridFit {
             } else {
                 (1.0, f[w - 1], f[w - 2])
             };
-            if s0 <= 0.0 || inner <= s0 {
+            // The one-sided V's floor is the other axis's share, not zero.
+            let fl = self.floor(other);
+            let e0 = s0 - fl;
+            if e0 <= 0.0 || inner <= s0 {
                 (0.0, 1.0)
             } else {
                 // V through (far, inner, s0) at outward positions -1, 0, 1 from the
                 // inner sample.
                 let slope = far - inner;
                 if slope > 0.0 && inner - s0 >= slope {
-                    (dir * s0, inner - s0)
+                    (dir * e0, inner - s0)
                 } else {
-                    (-dir * s0, inner + s0)
+                    (-dir * e0, inner + e0 - fl)
                 }
             }
         };

@@ -69,11 +69,12 @@ fn axis_translations_from_a_tenth_to_one_pixel_per_frame_have_aae_below_5_degree
 
 /// Oblique motions are harder for a 3x3 search: one delay cannot bring both components
 /// near whole pixels, so the sub-pixel fit has to work on both axes (measured worst case
-/// about 9 degrees, mean about 4; the goal of 5 for every case is not reached yet).
+/// about 7.7 degrees here, 9 over the `translation_table` directions, mean about 4; the
+/// goal of 5 for every case is not reached yet).
 #[test]
 fn oblique_translations_stay_within_the_quantization_bound() {
     let worst = worst_aae(&[30.0, 45.0, 60.0, 135.0, 210.0]);
-    assert!(worst < 10.0, "worst AAE {worst} deg");
+    assert!(worst < 8.0, "worst AAE {worst} deg");
 }
 
 /// Middlebury RubberWhale as `rcs flow --method camus frame07..11 --reference 3 --set
@@ -109,6 +110,57 @@ fn rubberwhale_accuracy() {
         "RubberWhale: AAE {:.2} deg, EPE {:.3}, density {:.4}",
         e.aae_deg, e.epe, e.density
     );
-    // Session 2's figures (13.30 deg, 0.469): the search is exact, so they must not move.
-    assert!(e.aae_deg < 13.31 && e.epe < 0.4695, "{e:?}");
+    // The fifth session's figures (12.67 deg, 0.441; 13.30 and 0.469 before the edge fit
+    // took the other axis's share off): the search is exact, so they must not move.
+    assert!(e.aae_deg < 12.68 && e.epe < 0.4415, "{e:?}");
+}
+
+/// The full translation table (directions x speeds, mean AAE in degrees) on the tested
+/// textures (seeds 11..) and on held-out ones (seeds 101..), printed for the closing
+/// notes: `cargo test -p rcs-vision --release --test camus -- --ignored --nocapture
+/// translation_table`.
+#[test]
+#[ignore = "prints a table; slow in the test profile"]
+fn translation_table() {
+    let speeds = [0.1, 0.2, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0];
+    let dirs = [
+        0.0, 15.0, 30.0, 45.0, 60.0, 75.0, 90.0, 120.0, 135.0, 165.0, 210.0, 250.0, 300.0,
+    ];
+    for (name, base) in [("tested", 11u64), ("held-out", 101)] {
+        let mut worst = (0.0f64, 0.0, 0.0);
+        let mut total = 0.0f64;
+        eprint!("{name:>8} dir\\speed");
+        for s in speeds {
+            eprint!(" {s:>5}");
+        }
+        eprintln!();
+        for &dir_deg in &dirs {
+            eprint!("{dir_deg:>19}");
+            for (i, &speed) in speeds.iter().enumerate() {
+                let d = f64::to_radians(dir_deg);
+                let seq = SyntheticSequence::new(
+                    Texture::standard(base + i as u64),
+                    Affine2::translation(speed * d.cos(), speed * d.sin()),
+                    64,
+                    64,
+                );
+                let (est, truth) = run(&seq, CamusParams::default());
+                let e = evaluate(&est, &interior(&truth, 12)).unwrap();
+                eprint!(" {:>5.2}", e.aae_deg);
+                total += e.aae_deg;
+                if e.aae_deg > worst.0 {
+                    worst = (e.aae_deg, dir_deg, speed);
+                }
+            }
+            eprintln!();
+        }
+        let n = (dirs.len() * speeds.len()) as f64;
+        eprintln!(
+            "{name}: mean {:.2} deg, worst {:.2} deg (dir {}, speed {})",
+            total / n,
+            worst.0,
+            worst.1,
+            worst.2
+        );
+    }
 }

@@ -616,8 +616,8 @@ impl Bands {
                     for &v in &fxf[1..] {
                         best = _mm_min_ps(best, v);
                     }
-                    let (nx, qx) = axis_sse::<SIDE>(&fxf);
-                    let (ny, qy) = axis_sse::<SIDE>(&fyf);
+                    let (nx, qx) = axis_sse::<SIDE>(&fxf, &fyf);
+                    let (ny, qy) = axis_sse::<SIDE>(&fyf, &fxf);
                     let cf = _mm_div_ps(_mm_sub_ps(s, _mm_mul_ps(n, best)), s);
                     let cf = _mm_and_ps(cf, _mm_cmpgt_ps(s, zero));
                     let ok = _mm_and_ps(_mm_cmpngt_ps(best, max_sad), _mm_cmpnlt_ps(cf, min_conf));
@@ -638,31 +638,64 @@ impl Bands {
     }
 }
 
-/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f` as
-/// `(numerator, denominator)`.
+/// `estimate::minimum` on 4 lanes: the minimum of profile `f`, its index (as f32) and
+/// the samples either side of it.
 ///
 /// # Safety
 /// The CPU must support SSE4.1; only called from functions enabling it.
 #[inline(always)]
-unsafe fn axis_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> (__m128, __m128) {
+unsafe fn minimum_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> [__m128; 4] {
     // SAFETY: register-only SSE4.1 operations.
     unsafe {
-        let zero = _mm_setzero_ps();
-        let one = _mm_set1_ps(1.0);
         let mut s0 = f[0];
-        let mut w = zero;
+        let mut w = _mm_setzero_ps();
         for (i, &fi) in f.iter().enumerate().skip(1) {
             let lt = _mm_cmplt_ps(fi, s0);
             s0 = _mm_blendv_ps(s0, fi, lt);
             w = _mm_blendv_ps(w, _mm_set1_ps(i as f32), lt);
         }
-        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
         let (mut minus, mut plus) = (f[0], f[SIDE - 1]);
         for i in 1..SIDE - 1 {
             let eq = _mm_cmpeq_ps(w, _mm_set1_ps(i as f32));
             minus = _mm_blendv_ps(minus, f[i - 1], eq);
             plus = _mm_blendv_ps(plus, f[i + 1], eq);
         }
+        [s0, w, minus, plus]
+    }
+}
+
+/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f`
+/// (`other`: the other axis's profile) as `(numerator, denominator)`.
+///
+/// # Safety
+/// The CPU must support SSE4.1; only called from functions enabling it.
+#[inline(always)]
+unsafe fn axis_sse<const SIDE: usize>(
+    f: &[__m128; SIDE],
+    other: &[__m128; SIDE],
+) -> (__m128, __m128) {
+    // SAFETY: register-only SSE4.1 operations.
+    unsafe {
+        let zero = _mm_setzero_ps();
+        let one = _mm_set1_ps(1.0);
+        let [s0, w, minus, plus] = minimum_sse(f);
+        // The other axis's share: `|minus - plus| / 2`, at most its minimum, where its
+        // minimum is inside the grid; else zero.
+        let [o0, ow, ominus, oplus] = minimum_sse(other);
+        let sign = _mm_set1_ps(-0.0);
+        let share = _mm_min_ps(
+            _mm_mul_ps(
+                _mm_set1_ps(0.5),
+                _mm_andnot_ps(sign, _mm_sub_ps(ominus, oplus)),
+            ),
+            o0,
+        );
+        let inside = _mm_and_ps(
+            _mm_cmpgt_ps(ow, zero),
+            _mm_cmplt_ps(ow, _mm_set1_ps((SIDE - 1) as f32)),
+        );
+        let fl = _mm_and_ps(share, inside);
+        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
         let pos = _mm_cmpgt_ps(s0, zero);
         let den_in = _mm_mul_ps(_mm_set1_ps(2.0), _mm_sub_ps(_mm_max_ps(minus, plus), s0));
         let ok_in = _mm_and_ps(pos, _mm_cmpgt_ps(den_in, zero));
@@ -676,10 +709,12 @@ unsafe fn axis_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> (__m128, __m128) {
             _mm_cmpgt_ps(slope, zero),
             _mm_cmpge_ps(_mm_sub_ps(inner, s0), slope),
         );
-        let ok_edge = _mm_and_ps(pos, _mm_cmpgt_ps(inner, s0));
-        let ds0 = _mm_mul_ps(dir, s0);
+        let e0 = _mm_sub_ps(s0, fl);
+        let ok_edge = _mm_and_ps(_mm_cmpgt_ps(e0, zero), _mm_cmpgt_ps(inner, s0));
+        let ds0 = _mm_mul_ps(dir, e0);
         let num_edge = _mm_blendv_ps(_mm_sub_ps(zero, ds0), ds0, beyond);
-        let den_edge = _mm_blendv_ps(_mm_add_ps(inner, s0), _mm_sub_ps(inner, s0), beyond);
+        let short = _mm_sub_ps(_mm_add_ps(inner, e0), fl);
+        let den_edge = _mm_blendv_ps(short, _mm_sub_ps(inner, s0), beyond);
         let edge = _mm_or_ps(left, _mm_cmpeq_ps(w, _mm_set1_ps((SIDE - 1) as f32)));
         let num = _mm_blendv_ps(num_in, num_edge, edge);
         let den = _mm_blendv_ps(den_in, den_edge, edge);

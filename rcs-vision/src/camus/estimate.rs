@@ -86,8 +86,8 @@ fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: Row
         }
         let fxf = fx.map(|a| a.map(f32::from));
         let fyf = fy.map(|a| a.map(f32::from));
-        let (px, qx) = axis::<SIDE>(&fxf);
-        let (py, qy) = axis::<SIDE>(&fyf);
+        let (px, qx) = axis::<SIDE>(&fxf, &fyf);
+        let (py, qy) = axis::<SIDE>(&fyf, &fxf);
         let delay = &win.delay[c0..c0 + LANES];
         let (mut u, mut v, mut valid, mut conf) =
             ([0f32; LANES], [0f32; LANES], [0u8; LANES], [0f32; LANES]);
@@ -122,38 +122,55 @@ fn rows<const SIDE: usize>(win: &RowWinner<'_>, sw: usize, lim: Limits, out: Row
     }
 }
 
-/// [`GridFit::axis`](super::GridFit) for every lane of the profiles `f`: the
-/// sub-pixel position as a numerator and a positive denominator (exact integers or
-/// halves), without dividing.
+/// The minimum of lane `l` of the profile `f`, its index (the first) and the samples
+/// either side of it (for a minimum on the edge, the two ends of the profile).
 #[inline(always)]
-fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> ([f32; LANES], [f32; LANES]) {
+fn minimum<const SIDE: usize>(f: &[[f32; LANES]; SIDE], l: usize) -> (f32, usize, f32, f32) {
+    let mut s0 = f[0][l];
+    let mut w = 0;
+    for (i, fi) in f.iter().enumerate().skip(1) {
+        if fi[l] < s0 {
+            s0 = fi[l];
+            w = i;
+        }
+    }
+    let (mut minus, mut plus) = (f[0][l], f[SIDE - 1][l]);
+    for i in 1..SIDE - 1 {
+        if w == i {
+            minus = f[i - 1][l];
+            plus = f[i + 1][l];
+        }
+    }
+    (s0, w, minus, plus)
+}
+
+/// [`GridFit::axis`](super::GridFit) for every lane of the profiles `f`, with `other`
+/// the profiles of the other axis: the sub-pixel position as a numerator and a positive
+/// denominator (exact integers or halves), without dividing.
+#[inline(always)]
+fn axis<const SIDE: usize>(
+    f: &[[f32; LANES]; SIDE],
+    other: &[[f32; LANES]; SIDE],
+) -> ([f32; LANES], [f32; LANES]) {
     let r = (SIDE / 2) as f32;
-    let last = (SIDE - 1) as f32;
     let mut num_out = [0f32; LANES];
     let mut den_out = [1f32; LANES];
     for l in 0..LANES {
-        let mut s0 = f[0][l];
-        let mut w = 0.0f32;
-        for (i, fi) in f.iter().enumerate().skip(1) {
-            if fi[l] < s0 {
-                s0 = fi[l];
-                w = i as f32;
-            }
-        }
-        let d = w - r;
+        let (s0, w, minus, plus) = minimum(f, l);
+        // The other axis's share of the SADs (see `GridFit::floor`).
+        let (o0, ow, ominus, oplus) = minimum(other, l);
+        let fl = if ow > 0 && ow < SIDE - 1 {
+            (0.5 * (ominus - oplus).abs()).min(o0)
+        } else {
+            0.0
+        };
+        let d = w as f32 - r;
         // Inside: the V through the neighbours.
-        let (mut minus, mut plus) = (f[0][l], f[SIDE - 1][l]);
-        for i in 1..SIDE - 1 {
-            if w == i as f32 {
-                minus = f[i - 1][l];
-                plus = f[i + 1][l];
-            }
-        }
         let den_in = 2.0 * (minus.max(plus) - s0);
         let ok_in = s0 > 0.0 && den_in > 0.0;
         let num_in = minus - plus;
         // On the edge.
-        let left = w == 0.0;
+        let left = w == 0;
         let (dir, inner, far) = if left {
             (-1.0f32, f[1][l], f[2][l])
         } else {
@@ -161,10 +178,12 @@ fn axis<const SIDE: usize>(f: &[[f32; LANES]; SIDE]) -> ([f32; LANES], [f32; LAN
         };
         let slope = far - inner;
         let beyond = slope > 0.0 && inner - s0 >= slope;
-        let ok_edge = s0 > 0.0 && inner > s0;
-        let num_edge = if beyond { dir * s0 } else { -dir * s0 };
-        let den_edge = if beyond { inner - s0 } else { inner + s0 };
-        let edge = left || w == last;
+        // Without the other axis's share of the SADs.
+        let e0 = s0 - fl;
+        let ok_edge = e0 > 0.0 && inner > s0;
+        let num_edge = if beyond { dir * e0 } else { -dir * e0 };
+        let den_edge = if beyond { inner - s0 } else { inner + e0 - fl };
+        let edge = left || w == SIDE - 1;
         let (num, den, ok) = if edge {
             (num_edge, den_edge, ok_edge)
         } else {
