@@ -612,12 +612,11 @@ impl Bands {
                     let s = _mm_cvtepi32_ps(sum);
                     let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
                     let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
-                    let mut best = fxf[0];
-                    for &v in &fxf[1..] {
-                        best = _mm_min_ps(best, v);
-                    }
-                    let (nx, qx) = axis_sse::<SIDE>(&fxf, &fyf);
-                    let (ny, qy) = axis_sse::<SIDE>(&fyf, &fxf);
+                    let (mx, my) = (minimum_sse(&fxf), minimum_sse(&fyf));
+                    // The best SAD (the smallest of either profile).
+                    let best = mx[0];
+                    let (nx, qx) = axis_sse::<SIDE>(&fxf, mx, share_sse::<SIDE>(my));
+                    let (ny, qy) = axis_sse::<SIDE>(&fyf, my, share_sse::<SIDE>(mx));
                     let cf = _mm_div_ps(_mm_sub_ps(s, _mm_mul_ps(n, best)), s);
                     let cf = _mm_and_ps(cf, _mm_cmpgt_ps(s, zero));
                     let ok = _mm_and_ps(_mm_cmpngt_ps(best, max_sad), _mm_cmpnlt_ps(cf, min_conf));
@@ -664,37 +663,45 @@ unsafe fn minimum_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> [__m128; 4] {
     }
 }
 
+/// The share of an axis in the other axis's SADs, from its [`minimum_sse`]:
+/// `|minus - plus| / 2`, at most the minimum, where the minimum is inside the grid;
+/// else zero (`GridFit::floor`).
+///
+/// # Safety
+/// The CPU must support SSE4.1; only called from functions enabling it.
+#[inline(always)]
+unsafe fn share_sse<const SIDE: usize>([o0, ow, ominus, oplus]: [__m128; 4]) -> __m128 {
+    // SAFETY: register-only SSE4.1 operations.
+    unsafe {
+        let sign = _mm_set1_ps(-0.0);
+        let half_diff = _mm_mul_ps(
+            _mm_set1_ps(0.5),
+            _mm_andnot_ps(sign, _mm_sub_ps(ominus, oplus)),
+        );
+        let inside = _mm_and_ps(
+            _mm_cmpgt_ps(ow, _mm_setzero_ps()),
+            _mm_cmplt_ps(ow, _mm_set1_ps((SIDE - 1) as f32)),
+        );
+        _mm_and_ps(_mm_min_ps(half_diff, o0), inside)
+    }
+}
+
 /// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f`
-/// (`other`: the other axis's profile) as `(numerator, denominator)`.
+/// (its [`minimum_sse`]; `fl`: the other axis's [`share_sse`]) as `(numerator,
+/// denominator)`.
 ///
 /// # Safety
 /// The CPU must support SSE4.1; only called from functions enabling it.
 #[inline(always)]
 unsafe fn axis_sse<const SIDE: usize>(
     f: &[__m128; SIDE],
-    other: &[__m128; SIDE],
+    [s0, w, minus, plus]: [__m128; 4],
+    fl: __m128,
 ) -> (__m128, __m128) {
     // SAFETY: register-only SSE4.1 operations.
     unsafe {
         let zero = _mm_setzero_ps();
         let one = _mm_set1_ps(1.0);
-        let [s0, w, minus, plus] = minimum_sse(f);
-        // The other axis's share: `|minus - plus| / 2`, at most its minimum, where its
-        // minimum is inside the grid; else zero.
-        let [o0, ow, ominus, oplus] = minimum_sse(other);
-        let sign = _mm_set1_ps(-0.0);
-        let share = _mm_min_ps(
-            _mm_mul_ps(
-                _mm_set1_ps(0.5),
-                _mm_andnot_ps(sign, _mm_sub_ps(ominus, oplus)),
-            ),
-            o0,
-        );
-        let inside = _mm_and_ps(
-            _mm_cmpgt_ps(ow, zero),
-            _mm_cmplt_ps(ow, _mm_set1_ps((SIDE - 1) as f32)),
-        );
-        let fl = _mm_and_ps(share, inside);
         let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
         let pos = _mm_cmpgt_ps(s0, zero);
         let den_in = _mm_mul_ps(_mm_set1_ps(2.0), _mm_sub_ps(_mm_max_ps(minus, plus), s0));
