@@ -217,6 +217,11 @@ pub(super) struct Bands {
     /// Per ring slot, the pair frame: pair row `q` holds padded band row `q` entering
     /// and row `q - p` leaving (zero for `q < p`), at `(q * pw + x) * PL + 2 lane`.
     pairs: Vec<Vec<u8>>,
+    /// Per ring slot, the start-up pairs: row `q` holds padded band rows `q` and `q + 1`
+    /// (both entering), so the start-up rows of the column sums go two at a time.
+    doubles: Vec<Vec<u8>>,
+    /// Rows of `doubles`: `2r + p - 2`.
+    drows: usize,
     /// Column sums per delay, column and grid offset, `L` lanes each.
     v: Vec<u16>,
     /// The winners per output column `x`: best SAD so far, delay, then the SADs of
@@ -242,6 +247,7 @@ impl Bands {
         let b = height.div_ceil(L);
         let rows = b + (ph - height);
         let prows = b + 2 * geo.r + geo.patch - 1;
+        let drows = 2 * geo.r + geo.patch - 2;
         let maps = geo.depth * geo.offsets;
         let n = strip * L;
         Self {
@@ -253,6 +259,8 @@ impl Bands {
             ph,
             plain: vec![0; rows * pw * L],
             pairs: vec![vec![0; prows * pw * PL]; slots],
+            doubles: vec![vec![0; drows * pw * PL]; slots],
+            drows,
             v: vec![0; (strip + geo.patch - 1) * maps * L],
             win: vec![0; (geo.offsets + 2) * n],
             u: vec![0.0; n],
@@ -287,7 +295,8 @@ impl Bands {
         }
         let dst = &mut self.pairs[slot];
         let p = self.patch;
-        for q in 0..self.prows {
+        // Rows below `p - 1` are only read through `doubles` (the start-up rows).
+        for q in p - 1..self.prows {
             let out = &mut dst[q * row_len * 2..(q + 1) * row_len * 2];
             let entering = &self.plain[q * row_len..(q + 1) * row_len];
             if q >= p {
@@ -299,6 +308,13 @@ impl Bands {
                     o[1] = 0;
                 }
             }
+        }
+        let dst = &mut self.doubles[slot];
+        for q in 0..self.drows {
+            let out = &mut dst[q * row_len * 2..(q + 1) * row_len * 2];
+            let upper = &self.plain[q * row_len..(q + 1) * row_len];
+            let lower = &self.plain[(q + 1) * row_len..(q + 2) * row_len];
+            zip_rows(upper, lower, out);
         }
     }
 
@@ -321,7 +337,10 @@ impl Bands {
         let mut x0 = 0;
         while x0 < w {
             let sw = strip.min(w - x0);
-            for i in 1 - p..self.b as isize {
+            // The start-up rows `1 - p..0` (an even count: `p` is odd) two at a time,
+            // from the double rows; then the output rows.
+            let rows = (1 - p..0).step_by(2).chain(0..self.b as isize);
+            for i in rows {
                 // SAFETY: SSE4.1 (and AVX2 for the AVX2 build) is available (checked
                 // above); `row` and `estimate` check their bounds.
                 unsafe {
@@ -428,10 +447,21 @@ impl Bands {
         assert!(qc >= r && qc + r < self.prows && x0 + cols + 2 * r <= pw);
         for &slot in &ages[..=depth] {
             assert!(self.pairs[slot].len() >= self.prows * pw * PL);
+            assert!(self.doubles[slot].len() >= self.drows * pw * PL);
         }
+        // The start-up rows read double rows `qc - r ..= qc + r` too.
+        assert!(i >= 0 || (qc + r < self.drows && (i + p as isize) % 2 == 1));
+        let frames = if i < 0 { &self.doubles } else { &self.pairs };
         let first = i == 1 - p as isize;
+        // Start-up rows come in twos (band rows `i` and `i + 1`, both entering).
         let warm = i < 0;
-        let leave: i8 = if i <= 0 { 0 } else { -1 };
+        let leave: i8 = if warm {
+            1
+        } else if i == 0 {
+            0
+        } else {
+            -1
+        };
         let at = |q: usize, x: usize| (q * pw + x) * PL;
         // SAFETY (of the raw accesses): pair positions inside the rows and columns
         // checked above; column sums below `depth * kstride`; winners below `sw * L`
@@ -444,10 +474,10 @@ impl Bands {
             let ld = |q: *const u16| _mm_loadu_si128(q.cast());
             let ld8 = |q: *const u8| _mm_loadu_si128(q.cast());
             let st = |q: *mut u16, v: __m128i| _mm_storeu_si128(q.cast(), v);
-            let cur = self.pairs[ages[0]].as_ptr().add(at(qc, x0 + r));
+            let cur = frames[ages[0]].as_ptr().add(at(qc, x0 + r));
             let win = self.win.as_mut_ptr();
             for (k, &slot) in ages.iter().enumerate().take(depth + 1).skip(1) {
-                let prev = self.pairs[slot].as_ptr();
+                let prev = frames[slot].as_ptr();
                 // Per grid row, the pair under window column 0 at `dx = -r`; grid
                 // column `dxi` (`dx = dxi - r`) is `dxi * PL` bytes before it.
                 let prow: [*const u8; SIDE] =
@@ -582,12 +612,11 @@ impl Bands {
                     let s = _mm_cvtepi32_ps(sum);
                     let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
                     let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
-                    let mut best = fxf[0];
-                    for &v in &fxf[1..] {
-                        best = _mm_min_ps(best, v);
-                    }
-                    let (nx, qx) = axis_sse::<SIDE>(&fxf);
-                    let (ny, qy) = axis_sse::<SIDE>(&fyf);
+                    let (mx, my) = (minimum_sse(&fxf), minimum_sse(&fyf));
+                    // The best SAD (the smallest of either profile).
+                    let best = mx[0];
+                    let (nx, qx) = axis_sse::<SIDE>(&fxf, mx, share_sse::<SIDE>(my));
+                    let (ny, qy) = axis_sse::<SIDE>(&fyf, my, share_sse::<SIDE>(mx));
                     let cf = _mm_div_ps(_mm_sub_ps(s, _mm_mul_ps(n, best)), s);
                     let cf = _mm_and_ps(cf, _mm_cmpgt_ps(s, zero));
                     let ok = _mm_and_ps(_mm_cmpngt_ps(best, max_sad), _mm_cmpnlt_ps(cf, min_conf));
@@ -608,31 +637,72 @@ impl Bands {
     }
 }
 
-/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f` as
-/// `(numerator, denominator)`.
+/// `estimate::minimum` on 4 lanes: the minimum of profile `f`, its index (as f32) and
+/// the samples either side of it.
 ///
 /// # Safety
 /// The CPU must support SSE4.1; only called from functions enabling it.
 #[inline(always)]
-unsafe fn axis_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> (__m128, __m128) {
+unsafe fn minimum_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> [__m128; 4] {
     // SAFETY: register-only SSE4.1 operations.
     unsafe {
-        let zero = _mm_setzero_ps();
-        let one = _mm_set1_ps(1.0);
         let mut s0 = f[0];
-        let mut w = zero;
+        let mut w = _mm_setzero_ps();
         for (i, &fi) in f.iter().enumerate().skip(1) {
             let lt = _mm_cmplt_ps(fi, s0);
             s0 = _mm_blendv_ps(s0, fi, lt);
             w = _mm_blendv_ps(w, _mm_set1_ps(i as f32), lt);
         }
-        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
         let (mut minus, mut plus) = (f[0], f[SIDE - 1]);
         for i in 1..SIDE - 1 {
             let eq = _mm_cmpeq_ps(w, _mm_set1_ps(i as f32));
             minus = _mm_blendv_ps(minus, f[i - 1], eq);
             plus = _mm_blendv_ps(plus, f[i + 1], eq);
         }
+        [s0, w, minus, plus]
+    }
+}
+
+/// The share of an axis in the other axis's SADs, from its [`minimum_sse`]:
+/// `|minus - plus| / 2`, at most the minimum, where the minimum is inside the grid;
+/// else zero (`GridFit::floor`).
+///
+/// # Safety
+/// The CPU must support SSE4.1; only called from functions enabling it.
+#[inline(always)]
+unsafe fn share_sse<const SIDE: usize>([o0, ow, ominus, oplus]: [__m128; 4]) -> __m128 {
+    // SAFETY: register-only SSE4.1 operations.
+    unsafe {
+        let sign = _mm_set1_ps(-0.0);
+        let half_diff = _mm_mul_ps(
+            _mm_set1_ps(0.5),
+            _mm_andnot_ps(sign, _mm_sub_ps(ominus, oplus)),
+        );
+        let inside = _mm_and_ps(
+            _mm_cmpgt_ps(ow, _mm_setzero_ps()),
+            _mm_cmplt_ps(ow, _mm_set1_ps((SIDE - 1) as f32)),
+        );
+        _mm_and_ps(_mm_min_ps(half_diff, o0), inside)
+    }
+}
+
+/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f`
+/// (its [`minimum_sse`]; `fl`: the other axis's [`share_sse`]) as `(numerator,
+/// denominator)`.
+///
+/// # Safety
+/// The CPU must support SSE4.1; only called from functions enabling it.
+#[inline(always)]
+unsafe fn axis_sse<const SIDE: usize>(
+    f: &[__m128; SIDE],
+    [s0, w, minus, plus]: [__m128; 4],
+    fl: __m128,
+) -> (__m128, __m128) {
+    // SAFETY: register-only SSE4.1 operations.
+    unsafe {
+        let zero = _mm_setzero_ps();
+        let one = _mm_set1_ps(1.0);
+        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
         let pos = _mm_cmpgt_ps(s0, zero);
         let den_in = _mm_mul_ps(_mm_set1_ps(2.0), _mm_sub_ps(_mm_max_ps(minus, plus), s0));
         let ok_in = _mm_and_ps(pos, _mm_cmpgt_ps(den_in, zero));
@@ -646,10 +716,12 @@ unsafe fn axis_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> (__m128, __m128) {
             _mm_cmpgt_ps(slope, zero),
             _mm_cmpge_ps(_mm_sub_ps(inner, s0), slope),
         );
-        let ok_edge = _mm_and_ps(pos, _mm_cmpgt_ps(inner, s0));
-        let ds0 = _mm_mul_ps(dir, s0);
+        let e0 = _mm_sub_ps(s0, fl);
+        let ok_edge = _mm_and_ps(_mm_cmpgt_ps(e0, zero), _mm_cmpgt_ps(inner, s0));
+        let ds0 = _mm_mul_ps(dir, e0);
         let num_edge = _mm_blendv_ps(_mm_sub_ps(zero, ds0), ds0, beyond);
-        let den_edge = _mm_blendv_ps(_mm_add_ps(inner, s0), _mm_sub_ps(inner, s0), beyond);
+        let short = _mm_sub_ps(_mm_add_ps(inner, e0), fl);
+        let den_edge = _mm_blendv_ps(short, _mm_sub_ps(inner, s0), beyond);
         let edge = _mm_or_ps(left, _mm_cmpeq_ps(w, _mm_set1_ps((SIDE - 1) as f32)));
         let num = _mm_blendv_ps(num_in, num_edge, edge);
         let den = _mm_blendv_ps(den_in, den_edge, edge);
