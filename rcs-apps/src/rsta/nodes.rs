@@ -31,7 +31,7 @@ use super::eval::{EvalParams, EvalSample, Evaluator, RstaFigures};
 use super::gaze::{BaseYaw, GazeControl, GazeControlParams, GazeGoal};
 use super::mission::{Mission, MissionParams, Report};
 use super::patch::{PatchParams, PatchTracker};
-use super::track::{DetectionSet, TrackSet, Tracker, TrackerParams};
+use super::track::{DetectionSet, FragmentMerge, TrackSet, Tracker, TrackerParams};
 use super::world::{FrameTruth, Scenario, ScenarioParams};
 use crate::sim::SimError;
 
@@ -76,6 +76,9 @@ pub struct RstaFrame {
     pub odom: [f64; 3],
     /// Focal length, pixels (the camera's calibration).
     pub focal_px: f64,
+    /// `false` when the image was not rendered (the head turned faster than the
+    /// scenario's `render_skip_rate_deg_s`): its pixels are stale and not to be used.
+    pub rendered: bool,
 }
 
 /// A frame's ground truth (only the evaluator reads it).
@@ -138,6 +141,14 @@ impl SensoryProcessing for CameraNode {
         let base = latest(&mut self.base).unwrap_or_default();
         let odom = [base.x_m, base.y_m, base.theta_rad];
         let (pan, tilt) = (head.position_rad[0], head.position_rad[1]);
+        let render = self
+            .scenario
+            .params()
+            .render_skip_rate_deg_s
+            .is_none_or(|r| {
+                let r = r.to_radians();
+                head.velocity_rad_s[0].abs() <= r && head.velocity_rad_s[1].abs() <= r
+            });
         let cam = self.scenario.camera(t, odom, pan, tilt);
         let (w, h) = self.scenario.size();
         let index = self.frame_index;
@@ -156,6 +167,7 @@ impl SensoryProcessing for CameraNode {
                 head_rate_rad_s: (0.0, 0.0),
                 odom: [0.0; 3],
                 focal_px: 1.0,
+                rendered: false,
             },
             |f| {
                 f.time_s = t;
@@ -164,12 +176,23 @@ impl SensoryProcessing for CameraNode {
                 f.head_rate_rad_s = (head.velocity_rad_s[0], head.velocity_rad_s[1]);
                 f.odom = odom;
                 f.focal_px = cam.intrinsics.focal_px;
-                result =
-                    scenario.render_into(t, &cam, &mut f.image.view_mut(), &mut labels.view_mut());
+                f.rendered = render;
+                if render {
+                    result = scenario.render_into(
+                        t,
+                        &cam,
+                        &mut f.image.view_mut(),
+                        &mut labels.view_mut(),
+                    );
+                }
             },
         );
         result.map_err(|e| err(CAMERA, e))?;
-        let truth = self.scenario.truth(t, odom, &cam, &self.labels.view());
+        let truth = if render {
+            self.scenario.truth(t, odom, &cam, &self.labels.view())
+        } else {
+            self.scenario.truth_projected(t, odom, &cam)
+        };
         if let Some(wr) = &mut self.truth {
             wr.write(
                 ctx.now(),
@@ -197,6 +220,12 @@ pub struct ImoNodeParams {
     pub max_area_fraction: f64,
     /// The engaged target's template tracker.
     pub patch: PatchParams,
+    /// Merging of a vehicle's fragments into one detection.
+    pub merge: FragmentMerge,
+    /// The detector's parameters while the engagement scans or stands (`None`: `imo`
+    /// always), e.g. a coarser `working_level` to save time while no target is engaged.
+    /// The detector in use restarts when the engagement switches between the two.
+    pub scan_imo: Option<ImoParams>,
 }
 
 impl Default for ImoNodeParams {
@@ -206,6 +235,8 @@ impl Default for ImoNodeParams {
             skip_rate_deg_s: 30.0,
             max_area_fraction: 0.2,
             patch: PatchParams::default(),
+            merge: FragmentMerge::default(),
+            scan_imo: None,
         }
     }
 }
@@ -215,6 +246,10 @@ impl Default for ImoNodeParams {
 pub struct ImoNode {
     params: ImoNodeParams,
     detector: ImoDetector,
+    /// The detector while scanning ([`ImoNodeParams::scan_imo`]).
+    scan_detector: Option<ImoDetector>,
+    /// Whether the last frame went to `scan_detector`.
+    scan_last: bool,
     imo: ImoDetections,
     patch: PatchTracker,
     dets: DetectionSet,
@@ -337,11 +372,23 @@ impl SensoryProcessing for ImoNode {
         };
         let f = &g.value;
         let skip = self.params.skip_rate_deg_s.to_radians();
-        let skipped = f.head_rate_rad_s.0.abs() > skip || f.head_rate_rad_s.1.abs() > skip;
+        let skipped =
+            !f.rendered || f.head_rate_rad_s.0.abs() > skip || f.head_rate_rad_s.1.abs() > skip;
+        let scan = self.scan_detector.is_some()
+            && eng.is_none_or(|e| matches!(e.mode, EngageMode::Scanning | EngageMode::Standing));
+        let switched = scan != self.scan_last;
+        self.scan_last = scan;
+        let detector = match &mut self.scan_detector {
+            Some(d) if scan => d,
+            _ => &mut self.detector,
+        };
+        if skipped || switched {
+            detector.reset();
+        }
         if skipped {
-            self.detector.reset();
+            self.imo.objects.clear();
         } else {
-            self.detector
+            detector
                 .process(&f.image.view(), &mut self.imo)
                 .map_err(|e| NodeError::new(format!("{IMO}: {e}")))?;
         }
@@ -359,8 +406,11 @@ impl SensoryProcessing for ImoNode {
             self.dets.skipped = true;
             self.dets.objects.clear();
         }
-        let image = f.image.view();
-        self.track_patch(&image, eng);
+        self.dets.merge_fragments(&self.params.merge);
+        if f.rendered {
+            let image = f.image.view();
+            self.track_patch(&image, eng);
+        }
         drop(g);
         let dets = &self.dets;
         let out = self.out.as_mut().ok_or_else(|| missing("imo output"))?;
@@ -657,12 +707,21 @@ pub fn register_with(
     })?;
     registry.register(IMO, |p: &Params| {
         let q: ImoNodeParams = p.parse()?;
+        q.merge.validate().map_err(|e| err(IMO, e))?;
         let detector =
             ImoDetector::new(q.imo.clone()).map_err(|e| NodeError::new(format!("{IMO}: {e}")))?;
+        let scan_detector = q
+            .scan_imo
+            .clone()
+            .map(ImoDetector::new)
+            .transpose()
+            .map_err(|e| NodeError::new(format!("{IMO}: scan_imo: {e}")))?;
         let patch = PatchTracker::new(q.patch.clone()).map_err(|e| err(IMO, e))?;
         Ok(NodeDecl::sp(ImoNode {
             params: q,
             detector,
+            scan_detector,
+            scan_last: false,
             imo: ImoDetections::new(),
             patch,
             dets: DetectionSet::new(),

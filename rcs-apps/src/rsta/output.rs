@@ -129,7 +129,11 @@ impl RstaRecorder {
         let Some(eng) = tracking else {
             return;
         };
-        let frame = bb.latest::<RstaFrame>(&self.entries.frame).ok().flatten();
+        let frame = bb
+            .latest::<RstaFrame>(&self.entries.frame)
+            .ok()
+            .flatten()
+            .filter(|f| f.value.rendered);
         let dets = bb
             .latest::<DetectionSet>(&self.entries.detections)
             .ok()

@@ -172,6 +172,130 @@ impl DetectionSet {
     }
 }
 
+/// Merging of a vehicle's fragments ([`DetectionSet::merge_fragments`]): the detector
+/// often flags a vehicle as several pieces (its leading and trailing edges, its top), and
+/// which pieces it flags changes from frame to frame, so each piece's centre jumps by a
+/// good part of the vehicle's length. Pieces whose union fits in a vehicle-sized box
+/// are one detection. The box's size in pixels follows from the range, which the flat
+/// ground gives from the union's bottom edge seen from the mast's height.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FragmentMerge {
+    /// Merge (false: every piece is its own detection).
+    pub enabled: bool,
+    /// Height of the camera above the ground, m (the range from the bottom edge).
+    pub camera_height_m: f64,
+    /// Longest vehicle, m (the widest union merged, at its range).
+    pub vehicle_length_m: f64,
+    /// Tallest vehicle, m (the highest union merged, at its range).
+    pub vehicle_height_m: f64,
+    /// Slack on the union's size, pixels (the boxes' quantisation and the shake).
+    pub margin_px: f64,
+    /// The bottom edge is taken this far below the horizon at least, degrees (bounds
+    /// the range of pieces at or above the horizon).
+    pub min_depression_deg: f64,
+}
+
+impl Default for FragmentMerge {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            camera_height_m: 2.5,
+            vehicle_length_m: 7.0,
+            vehicle_height_m: 2.8,
+            margin_px: 2.0,
+            min_depression_deg: 0.5,
+        }
+    }
+}
+
+impl FragmentMerge {
+    /// Checks every parameter.
+    ///
+    /// # Errors
+    /// [`SimError::InvalidParameter`] naming the first bad one.
+    pub fn validate(&self) -> Result<(), SimError> {
+        for (name, v) in [
+            ("merge.camera_height_m", self.camera_height_m),
+            ("merge.vehicle_length_m", self.vehicle_length_m),
+            ("merge.vehicle_height_m", self.vehicle_height_m),
+            ("merge.min_depression_deg", self.min_depression_deg),
+        ] {
+            check(v > 0.0 && v.is_finite(), name, v, "must be positive")?;
+        }
+        check(
+            self.margin_px >= 0.0 && self.margin_px.is_finite(),
+            "merge.margin_px",
+            self.margin_px,
+            "must be >= 0",
+        )
+    }
+}
+
+impl DetectionSet {
+    /// The largest box `(width, height)`, pixels, a vehicle whose bottom edge is at image
+    /// row `y1` can have ([`FragmentMerge`]).
+    fn vehicle_box_px(&self, p: &FragmentMerge, y1: usize) -> (f64, f64) {
+        let f = self.focal_px.max(1e-9);
+        let (_, cy) = self.principal_point();
+        let below = ((y1 as f64 - cy) / f).atan() - self.tilt_rad;
+        let below = below.max(p.min_depression_deg.to_radians());
+        let range = p.camera_height_m / below.tan();
+        (
+            f * p.vehicle_length_m / range + p.margin_px,
+            f * p.vehicle_height_m / range + p.margin_px,
+        )
+    }
+
+    /// Merges the detector's pieces of one vehicle ([`FragmentMerge`]): two detections
+    /// whose union fits in a vehicle-sized box at the union's range become one, with the
+    /// union's box, the summed area, the area-weighted centre and the larger score; the
+    /// template tracker's detections are left alone. No allocation.
+    pub fn merge_fragments(&mut self, p: &FragmentMerge) {
+        if !p.enabled {
+            return;
+        }
+        'again: loop {
+            let n = self.objects.len();
+            for i in 0..n {
+                for j in i + 1..n {
+                    let (a, b) = (&self.objects[i], &self.objects[j]);
+                    if a.patch || b.patch {
+                        continue;
+                    }
+                    let u = PixelBox {
+                        x0: a.bbox.x0.min(b.bbox.x0),
+                        y0: a.bbox.y0.min(b.bbox.y0),
+                        x1: a.bbox.x1.max(b.bbox.x1),
+                        y1: a.bbox.y1.max(b.bbox.y1),
+                    };
+                    let (w, h) = self.vehicle_box_px(p, u.y1);
+                    if (u.x1 + 1 - u.x0) as f64 > w || (u.y1 + 1 - u.y0) as f64 > h {
+                        continue;
+                    }
+                    let (wa, wb) = (a.area.max(1) as f64, b.area.max(1) as f64);
+                    let x = (a.offset_px.0 * wa + b.offset_px.0 * wb) / (wa + wb);
+                    let y = (a.offset_px.1 * wa + b.offset_px.1 * wb) / (wa + wb);
+                    let (dp, dt) = rcs_motion::gaze::image_offset_to_angles(x, y, self.focal_px);
+                    let merged = Detection {
+                        bbox: u,
+                        offset_px: (x, y),
+                        az_rad: wrap_angle(self.yaw_rad + self.pan_rad + dp),
+                        tilt_rad: self.tilt_rad + dt,
+                        score: a.score.max(b.score),
+                        area: a.area + b.area,
+                        patch: false,
+                    };
+                    self.objects[i] = merged;
+                    self.objects.remove(j);
+                    continue 'again;
+                }
+            }
+            break;
+        }
+    }
+}
+
 /// The centroid of the flagged pixels of the detector's mask inside `b` (the box's
 /// centre when the mask is not the frame's size or empty there): steadier than the box
 /// centre when a box takes in a few stray pixels.
@@ -195,6 +319,36 @@ fn centroid(imo: &ImoDetections, b: &PixelBox) -> (f64, f64) {
         return centre;
     }
     (sx as f64 / n as f64, sy as f64 / n as f64)
+}
+
+/// A track's last box moved to where its prediction `(az, tilt)` falls in `d`'s frame,
+/// widened by `margin` pixels each side, as `(x0, y0, x1, y1)`: `None` when the
+/// prediction is outside the frame's reach.
+fn predicted_box(
+    k: &Track,
+    d: &DetectionSet,
+    az: f64,
+    tilt: f64,
+    margin: f64,
+) -> Option<(f64, f64, f64, f64)> {
+    let (px, py) = d.project(az, tilt)?;
+    let (cx, cy) = d.principal_point();
+    let b = &k.bbox;
+    let (dx, dy) = (
+        px - (k.image_offset_px.0 + cx),
+        py - (k.image_offset_px.1 + cy),
+    );
+    Some((
+        b.x0 as f64 + dx - margin,
+        b.y0 as f64 + dy - margin,
+        b.x1 as f64 + dx + margin,
+        b.y1 as f64 + dy + margin,
+    ))
+}
+
+/// Whether a box `(x0, y0, x1, y1)` (inclusive, pixels) overlaps a pixel box.
+fn overlaps(a: &(f64, f64, f64, f64), b: &PixelBox) -> bool {
+    a.0 <= b.x1 as f64 && b.x0 as f64 <= a.2 && a.1 <= b.y1 as f64 && b.y0 as f64 <= a.3
 }
 
 /// One tracked target (an entry of the `tracks` world-model entry).
@@ -304,6 +458,19 @@ pub struct TrackerParams {
     pub max_coast_s: f64,
     /// Detections larger than this fraction of the frame are ignored.
     pub max_area_fraction: f64,
+    /// Associate by box overlap too: a detection whose box overlaps the track's last
+    /// box, moved to the track's prediction in this frame (and widened by
+    /// `box_gate_margin_px`), is a candidate even outside the angular gate (the gate then
+    /// grows with the target's size in the image). Candidates are still taken nearest
+    /// first.
+    pub box_gate: bool,
+    /// Widening of the predicted box for [`Self::box_gate`], pixels each side.
+    pub box_gate_margin_px: f64,
+    /// Filter gain on the angle once a track is confirmed (`None`: `alpha`): smaller
+    /// smooths the pursued target's position against the detections' jitter.
+    pub confirmed_alpha: Option<f64>,
+    /// Filter gain on the rate once a track is confirmed (`None`: `beta`).
+    pub confirmed_beta: Option<f64>,
 }
 
 impl Default for TrackerParams {
@@ -324,6 +491,10 @@ impl Default for TrackerParams {
             tentative_gate_deg: 3.0,
             max_coast_s: 1.5,
             max_area_fraction: 0.2,
+            box_gate: false,
+            box_gate_margin_px: 1.0,
+            confirmed_alpha: None,
+            confirmed_beta: None,
         }
     }
 }
@@ -401,11 +572,45 @@ impl TrackerParams {
             "must be positive",
         )?;
         check(
+            self.box_gate_margin_px >= 0.0 && self.box_gate_margin_px.is_finite(),
+            "box_gate_margin_px",
+            self.box_gate_margin_px,
+            "must be >= 0",
+        )?;
+        if let Some(a) = self.confirmed_alpha {
+            check(
+                a > 0.0 && a <= 1.0,
+                "confirmed_alpha",
+                a,
+                "must be in (0, 1]",
+            )?;
+        }
+        if let Some(b) = self.confirmed_beta {
+            check(
+                (0.0..=1.0).contains(&b),
+                "confirmed_beta",
+                b,
+                "must be in [0, 1]",
+            )?;
+        }
+        check(
             self.max_area_fraction > 0.0 && self.max_area_fraction <= 1.0,
             "max_area_fraction",
             self.max_area_fraction,
             "must be in (0, 1]",
         )
+    }
+
+    /// The filter's gains (angle, rate) for a track.
+    fn gains(&self, confirmed: bool) -> (f64, f64) {
+        if confirmed {
+            (
+                self.confirmed_alpha.unwrap_or(self.alpha),
+                self.confirmed_beta.unwrap_or(self.beta),
+            )
+        } else {
+            (self.alpha, self.beta)
+        }
     }
 }
 
@@ -481,9 +686,14 @@ impl Tracker {
                 p.tentative_gate_deg
             };
             let gate = (base + p.gate_growth_deg_s * (t - k.last_seen_s).max(0.0)).to_radians();
+            let predicted = if p.box_gate {
+                predicted_box(k, d, az, tilt, p.box_gate_margin_px)
+            } else {
+                None
+            };
             for (j, o) in d.objects.iter().enumerate() {
                 let dist = wrap_angle(o.az_rad - az).hypot(o.tilt_rad - tilt);
-                if dist <= gate {
+                if dist <= gate || predicted.is_some_and(|b| overlaps(&b, &o.bbox)) {
                     self.pairs.push((dist, i, j));
                 }
             }
@@ -512,11 +722,12 @@ impl Tracker {
             let (az_p, tilt_p) = k.predict(t);
             let r_az = wrap_angle(o.az_rad - az_p);
             let r_tilt = o.tilt_rad - tilt_p;
-            k.az_rad = wrap_angle(az_p + p.alpha * r_az);
-            k.tilt_rad = tilt_p + p.alpha * r_tilt;
-            k.az_rate_rad_s = (k.az_rate_rad_s + p.beta * r_az / dt).clamp(-max_rate, max_rate);
+            let (alpha, beta) = p.gains(k.confirmed);
+            k.az_rad = wrap_angle(az_p + alpha * r_az);
+            k.tilt_rad = tilt_p + alpha * r_tilt;
+            k.az_rate_rad_s = (k.az_rate_rad_s + beta * r_az / dt).clamp(-max_rate, max_rate);
             k.tilt_rate_rad_s =
-                (k.tilt_rate_rad_s + p.beta * r_tilt / dt).clamp(-max_tilt_rate, max_tilt_rate);
+                (k.tilt_rate_rad_s + beta * r_tilt / dt).clamp(-max_tilt_rate, max_tilt_rate);
             k.time_s = t;
             k.last_seen_s = t;
             k.hits += 1;
@@ -673,6 +884,123 @@ mod tests {
             tr.tracks().iter().all(|k| !k.confirmed),
             "{:?}",
             tr.tracks()
+        );
+    }
+
+    fn piece(
+        d: &DetectionSet,
+        x0: usize,
+        y0: usize,
+        x1: usize,
+        y1: usize,
+        area: usize,
+    ) -> Detection {
+        let (cx, cy) = d.principal_point();
+        let (x, y) = ((x0 + x1) as f64 / 2.0 - cx, (y0 + y1) as f64 / 2.0 - cy);
+        let (dp, dt) = rcs_motion::gaze::image_offset_to_angles(x, y, d.focal_px);
+        Detection {
+            bbox: PixelBox { x0, y0, x1, y1 },
+            offset_px: (x, y),
+            az_rad: dp,
+            tilt_rad: dt,
+            area,
+            score: 0.2,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn pieces_of_a_vehicle_merge_and_pieces_farther_apart_than_a_vehicle_do_not() {
+        let mut d = set(0.0, &[]);
+        // A vehicle at about 25 m: its bottom edge 5.7 deg below the horizon (17 px
+        // below the centre); 7 m long there is about 48 px.
+        d.objects.push(piece(&d, 60, 66, 66, 76, 40));
+        d.objects.push(piece(&d, 90, 64, 96, 76, 20));
+        // Far (at the horizon: a small window), far to the left of it: separate.
+        d.objects.push(piece(&d, 5, 58, 9, 60, 10));
+        let params = FragmentMerge {
+            enabled: true,
+            ..Default::default()
+        };
+        let mut off = d.clone();
+        off.merge_fragments(&FragmentMerge::default());
+        assert_eq!(off, d, "off by default");
+        d.merge_fragments(&params);
+        assert_eq!(d.objects.len(), 2, "{:?}", d.objects);
+        let m = d.objects[0];
+        assert_eq!(
+            m.bbox,
+            PixelBox {
+                x0: 60,
+                y0: 64,
+                x1: 96,
+                y1: 76
+            }
+        );
+        assert_eq!(m.area, 60);
+        // Area-weighted centre: two thirds of the way to the bigger piece.
+        let (cx, _) = d.principal_point();
+        assert!((m.offset_px.0 + cx - (63.0 * 2.0 + 93.0) / 3.0).abs() < 1e-9);
+        assert!((m.az_rad + (m.offset_px.0 / d.focal_px).atan()).abs() < 1e-12);
+        // Two pieces far apart at the same range stay two.
+        let mut e = set(0.0, &[]);
+        e.objects.push(piece(&e, 10, 66, 16, 76, 40));
+        e.objects.push(piece(&e, 100, 66, 106, 76, 40));
+        e.merge_fragments(&params);
+        assert_eq!(e.objects.len(), 2);
+    }
+
+    #[test]
+    fn the_box_gate_associates_a_jump_within_the_target_s_box() {
+        let run = |box_gate| {
+            let mut tr = Tracker::new(TrackerParams {
+                box_gate,
+                ..Default::default()
+            })
+            .unwrap();
+            let wide = |t: f64, x0: usize, x1: usize| {
+                let mut d = set(t, &[]);
+                let p = piece(&d, x0, 60, x1, 76, 50);
+                d.objects.push(p);
+                d
+            };
+            for k in 0..4 {
+                tr.update(&wide(k as f64 * 0.05, 50, 110));
+            }
+            // The detector now flags the vehicle's front only: 8 deg off the old centre,
+            // inside the old box.
+            for k in 4..8 {
+                tr.update(&wide(k as f64 * 0.05, 96, 110));
+            }
+            tr.tracks().iter().map(|k| k.hits).max().unwrap_or(0)
+        };
+        assert_eq!(run(true), 8);
+        assert_eq!(run(false), 4);
+    }
+
+    #[test]
+    fn confirmed_tracks_take_their_own_gains() {
+        let mut tr = Tracker::new(TrackerParams {
+            confirm_hits: 1,
+            confirmed_alpha: Some(0.1),
+            confirmed_beta: Some(0.0),
+            ..Default::default()
+        })
+        .unwrap();
+        tr.update(&set(0.0, &[0.0]));
+        tr.update(&set(0.05, &[0.01]));
+        let k = tr.tracks()[0];
+        assert!((k.az_rad - 0.001).abs() < 1e-12, "{}", k.az_rad);
+        assert_eq!(k.az_rate_rad_s, 0.0);
+        let bad = TrackerParams {
+            confirmed_alpha: Some(0.0),
+            ..Default::default()
+        };
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("confirmed_alpha")
         );
     }
 }

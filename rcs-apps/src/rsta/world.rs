@@ -83,6 +83,12 @@ pub struct ScenarioParams {
     pub for_range_m: f64,
     /// Seed: everything follows from it.
     pub seed: u64,
+    /// Frames taken while the head turns faster than this (pan or tilt) are not
+    /// rendered, degrees per second (`None`: every frame is): the controller skips them
+    /// (the `rsta_imo` node's `skip_rate_deg_s`; keep the two equal), and rendering is
+    /// most of a run's time. Their ground truth projects the vehicles' boxes instead of
+    /// reading rendered labels ([`Scenario::truth_projected`]).
+    pub render_skip_rate_deg_s: Option<f64>,
 }
 
 impl Default for ScenarioParams {
@@ -105,6 +111,7 @@ impl Default for ScenarioParams {
             tilt_range_deg: (-20.0, 20.0),
             for_range_m: 120.0,
             seed: 1,
+            render_skip_rate_deg_s: None,
         }
     }
 }
@@ -173,6 +180,14 @@ impl ScenarioParams {
             self.for_range_m,
             "must be positive",
         )?;
+        if let Some(r) = self.render_skip_rate_deg_s {
+            check(
+                r > 0.0 && r.is_finite(),
+                "render_skip_rate_deg_s",
+                r,
+                "must be positive",
+            )?;
+        }
         self.outdoor().validate().map_err(vision_err)
     }
 
@@ -423,6 +438,74 @@ impl Scenario {
         cam: &CameraState,
         labels: &ImageView<'_, u8>,
     ) -> FrameTruth {
+        let mut out = self.bearings(t_s, odom, cam);
+        for o in rcs_vision::outdoor::truth_objects(labels) {
+            if let Some(Some(v)) = out.vehicles.get_mut(o.id) {
+                v.bbox = Some(PixelBox {
+                    x0: o.x0,
+                    y0: o.y0,
+                    x1: o.x1,
+                    y1: o.y1,
+                });
+                v.area = o.area;
+            }
+        }
+        out
+    }
+
+    /// The ground truth at `t_s` of a frame that was not rendered: as [`Self::truth`],
+    /// each vehicle's box the image box of its eight corners (clipped to the frame; no
+    /// occlusion) and its area that box's.
+    pub fn truth_projected(&self, t_s: f64, odom: [f64; 3], cam: &CameraState) -> FrameTruth {
+        let mut out = self.bearings(t_s, odom, cam);
+        let (w, h) = self.size();
+        for (i, v) in self
+            .scene
+            .vehicles(self.scene_frame(t_s))
+            .enumerate()
+            .take(MAX_VEHICLES)
+        {
+            let (s, c) = v.heading_rad.sin_cos();
+            let (hl, hw) = (v.size_m[0] / 2.0, v.size_m[1] / 2.0);
+            let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+            let mut behind = false;
+            for k in 0..8 {
+                let a = if k & 1 == 0 { hl } else { -hl };
+                let b = if k & 2 == 0 { hw } else { -hw };
+                let z = if k & 4 == 0 { 0.0 } else { v.size_m[2] };
+                let p = [
+                    v.position[0] + c * a - s * b,
+                    v.position[1] + s * a + c * b,
+                    z,
+                ];
+                match cam.project(&p) {
+                    Some((x, y)) => {
+                        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+                    }
+                    None => behind = true,
+                }
+            }
+            let (wf, hf) = (w as f64 - 1.0, h as f64 - 1.0);
+            if behind || x1 < 0.0 || y1 < 0.0 || x0 > wf || y0 > hf {
+                continue;
+            }
+            let px = |v: f64, max: f64| v.clamp(0.0, max).round() as usize;
+            let b = PixelBox {
+                x0: px(x0, wf),
+                y0: px(y0, hf),
+                x1: px(x1, wf),
+                y1: px(y1, hf),
+            };
+            if let Some(Some(t)) = out.vehicles.get_mut(i) {
+                t.bbox = Some(b);
+                t.area = b.area();
+            }
+        }
+        out
+    }
+
+    /// The truth without the image: bearings, ranges, field of regard, projections.
+    fn bearings(&self, t_s: f64, odom: [f64; 3], cam: &CameraState) -> FrameTruth {
         let (bx, by, yaw) = self.world_base(odom);
         let (s, c) = yaw.sin_cos();
         let ((p0, p1), (t0, t1)) = self.params.field_of_regard();
@@ -457,17 +540,6 @@ impl Scenario {
                 area: 0,
                 image_xy: cam.project(&[v.position[0], v.position[1], v.size_m[2] / 2.0]),
             });
-        }
-        for o in rcs_vision::outdoor::truth_objects(labels) {
-            if let Some(Some(v)) = out.vehicles.get_mut(o.id) {
-                v.bbox = Some(PixelBox {
-                    x0: o.x0,
-                    y0: o.y0,
-                    x1: o.x1,
-                    y1: o.y1,
-                });
-                v.area = o.area;
-            }
         }
         out
     }
@@ -514,6 +586,43 @@ mod tests {
         let (cx, cy) = ((b.x0 + b.x1) as f64 / 2.0, (b.y0 + b.y1) as f64 / 2.0);
         assert!((cx - cam.intrinsics.cx).abs() < 4.0, "{cx}");
         assert!((cy - cam.intrinsics.cy).abs() < 6.0, "{cy}");
+    }
+
+    #[test]
+    fn projected_truth_boxes_agree_with_the_rendered_ones() {
+        let s = Scenario::new(small()).unwrap();
+        let (w, h) = s.size();
+        let (mut frame, mut labels) = (Image::<u8>::new(w, h), Image::<u8>::new(w, h));
+        let odom = [0.0, 0.0, 0.0];
+        let mut seen = 0;
+        for (k, pan) in [(0usize, 0.0), (20, 0.05), (40, -0.05)] {
+            let t = k as f64 / 20.0;
+            let aim = s.truth(t, odom, &s.camera(t, odom, 0.0, 0.0), &labels.view());
+            let v = aim.vehicles[0].unwrap();
+            let cam = s.camera(t, odom, v.pan_rad + pan, v.tilt_rad);
+            s.render_into(t, &cam, &mut frame.view_mut(), &mut labels.view_mut())
+                .unwrap();
+            let rendered = s.truth(t, odom, &cam, &labels.view());
+            let projected = s.truth_projected(t, odom, &cam);
+            for (a, b) in rendered.vehicles.iter().zip(&projected.vehicles) {
+                let (Some(a), Some(b)) = (a, b) else { continue };
+                assert_eq!(
+                    (a.pan_rad, a.tilt_rad, a.in_for),
+                    (b.pan_rad, b.tilt_rad, b.in_for)
+                );
+                let (Some(ra), Some(rb)) = (a.bbox, b.bbox) else {
+                    continue;
+                };
+                seen += 1;
+                let c = |r: PixelBox| ((r.x0 + r.x1) as f64 / 2.0, (r.y0 + r.y1) as f64 / 2.0);
+                let ((ax, ay), (bx, by)) = (c(ra), c(rb));
+                assert!(
+                    (ax - bx).abs() <= 2.0 && (ay - by).abs() <= 2.0,
+                    "{ra:?} {rb:?}"
+                );
+            }
+        }
+        assert!(seen >= 3, "{seen}");
     }
 
     #[test]
