@@ -2,8 +2,8 @@
 //!
 //! | kind | role, level | does |
 //! |---|---|---|
-//! | `rsta_camera` | SP, servo (every k) | the simulated world ([`Scenario`]): renders an [`RstaFrame`] from the head's and the base's state; writes the frame's ground truth ([`RstaTruth`], read only by the evaluator) |
-//! | `rsta_imo` | SP, prim | every new frame into rcs-vision's [`ImoDetector`] (frames taken during a saccade are skipped and the detector restarted), and the engaged target's template ([`PatchTracker`]) searched around its predicted position; writes a [`DetectionSet`] |
+//! | `rsta_camera` | SP, servo (every k) | the simulated world ([`Scenario`]): renders an [`RstaFrame`] from the head's and the base's state (none while the head turns faster than the scenario's `render_skip_rate_deg_s`: the frame is written with `rendered: false`); writes the frame's ground truth ([`RstaTruth`], read only by the evaluator) |
+//! | `rsta_imo` | SP, prim | every new frame into rcs-vision's [`ImoDetector`] (frames taken during a saccade, or not rendered, are skipped and the detector restarted; optionally another detector while scanning), fragments of one vehicle merged ([`FragmentMerge`], opt-in), and the engaged target's template ([`PatchTracker`]) searched around its predicted position; writes a [`DetectionSet`] |
 //! | `rsta_tracks` | WM, prim | the [`Tracker`] on every new detection set; writes the [`TrackSet`] |
 //! | `rsta_gaze` | BG, prim | [`GazeControl`]: accepts [`GazeGoal`]s, sends [`HeadMove`]s to the head servo every cycle (stabilized against the base's yaw, predicted over the latency) |
 //! | `rsta_engage` | BG, e-move | the [`Engager`]: accepts [`EngageCommand`]s, sends [`GazeGoal`]s; writes the [`Engagement`] |
