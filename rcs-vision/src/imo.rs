@@ -567,36 +567,55 @@ fn solve8(m: &mut [[f64; 8]; 8], b: &mut [f64; 8]) -> Option<[f64; 8]> {
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
-/// Scratch of [`fit_planar`].
+mod kernels;
+use kernels::{MEDIAN_BINS, MEDIAN_BINS_PER_PX};
+
+/// Scratch of [`fit_planar_loaded`].
 #[derive(Debug, Default)]
 struct FitScratch {
     res: Vec<f32>,
     /// The reference's sort keys.
     #[cfg(test)]
     keys: Vec<u32>,
-    /// The samples' basis rows and normal speeds, made once per fit.
+    /// The samples' basis rows and normal speeds ([`FitScratch::load`]).
     phi: Vec<[f32; 8]>,
     speed: Vec<f32>,
     hist: Vec<u32>,
 }
 
-/// Bins of the residual histogram per pixel of residual (the median's resolution).
-const MEDIAN_BINS_PER_PX: f32 = 256.0;
-/// Bins of the residual histogram (residuals from 4 px on share the last one).
-const MEDIAN_BINS: usize = 1024;
+impl FitScratch {
+    /// Makes the basis rows and speeds of `samples`, once for all the fits of a frame.
+    fn load(&mut self, samples: &[Sample]) {
+        self.phi.clear();
+        self.speed.clear();
+        for smp in samples {
+            self.phi.push(smp.basis());
+            self.speed.push(smp.s);
+        }
+    }
+}
 
-/// Samples accumulated in `f32` before they are added into the `f64` normal
-/// equations.
-const ACC_BLOCK: usize = 256;
-
-/// Robust fit of the planar flow to the samples (IRLS with Tukey weights, scale from
-/// the median absolute residual, starting from `init`'s free terms; the others are
-/// zero). `scratch` holds residuals. The per-frame path: the basis is made once, the
-/// median read from a histogram (to 1/256 px) and the normal equations accumulated in
-/// `f32` blocks; it agrees with [`fit_planar_reference`] to a few 1e-4 (tests).
-#[allow(clippy::needless_range_loop)] // matrix code reads better indexed
+/// [`fit_planar_loaded`] over all of `samples`.
+#[cfg(test)]
 fn fit_planar(
     samples: &[Sample],
+    free: &[bool; 8],
+    init: &PlanarFlow,
+    iterations: usize,
+    scratch: &mut FitScratch,
+) -> (PlanarFlow, f32) {
+    scratch.load(samples);
+    fit_planar_loaded(0..samples.len(), free, init, iterations, scratch)
+}
+
+/// Robust fit of the planar flow to the loaded samples `range` (IRLS with Tukey
+/// weights, scale from the median absolute residual, starting from `init`'s free
+/// terms; the others are zero). The per-frame path: the basis is made once per frame
+/// ([`FitScratch::load`]), the median read from a histogram (to 1/256 px) and the
+/// normal equations accumulated in `f32` blocks (AVX2 kernels where the CPU has them);
+/// it agrees with [`fit_planar_reference`] to a few 1e-4 (tests).
+fn fit_planar_loaded(
+    range: std::ops::Range<usize>,
     free: &[bool; 8],
     init: &PlanarFlow,
     iterations: usize,
@@ -610,35 +629,28 @@ fn fit_planar(
     }
     let mut model = best.to_f32();
     let mut sigma = f32::INFINITY;
-    if samples.len() < 16 {
+    if range.len() < 16 {
         return (best, sigma);
     }
-    scratch.phi.clear();
-    scratch.speed.clear();
-    for smp in samples {
-        scratch.phi.push(smp.basis());
-        scratch.speed.push(smp.s);
-    }
-    scratch.hist.resize(MEDIAN_BINS, 0);
+    let FitScratch {
+        res,
+        phi,
+        speed,
+        hist,
+        ..
+    } = scratch;
+    let (phi, speed) = (&phi[range.clone()], &speed[range]);
+    res.clear();
+    res.resize(phi.len(), 0.0);
+    hist.resize(MEDIAN_BINS, 0);
     for _ in 0..iterations {
         // Residuals, and the median of their magnitudes from a histogram.
-        scratch.res.clear();
-        scratch.hist.fill(0);
-        for (phi, &sv) in scratch.phi.iter().zip(&scratch.speed) {
-            let mut p = 0.0f32;
-            for k in 0..8 {
-                p += phi[k] * model[k];
-            }
-            let r = sv - p;
-            scratch.res.push(r);
-            // NaN casts to 0: never in the samples.
-            let bin = ((r.abs() * MEDIAN_BINS_PER_PX) as usize).min(MEDIAN_BINS - 1);
-            scratch.hist[bin] += 1;
-        }
-        let mid = (scratch.res.len() / 2) as u32;
+        hist.fill(0);
+        kernels::residuals_into(phi, speed, &model, res, hist);
+        let mid = (res.len() / 2) as u32;
         let mut below = 0u32;
         let mut med = (MEDIAN_BINS as f32 - 0.5) / MEDIAN_BINS_PER_PX;
-        for (bin, &n) in scratch.hist.iter().enumerate() {
+        for (bin, &n) in hist.iter().enumerate() {
             if below + n > mid {
                 med = (bin as f32 + (mid - below) as f32 / n as f32) / MEDIAN_BINS_PER_PX;
                 break;
@@ -649,48 +661,11 @@ fn fit_planar(
         let inv_c = 1.0 / (4.685 * sigma);
         let mut m = [[0.0f64; 8]; 8];
         let mut b = [0.0f64; 8];
-        let mut acc = [[0.0f32; 8]; 8];
-        let mut acc_b = [0.0f32; 8];
-        let mut in_block = 0;
-        let flush = |acc: &mut [[f32; 8]; 8],
-                     acc_b: &mut [f32; 8],
-                     m: &mut [[f64; 8]; 8],
-                     b: &mut [f64; 8]| {
-            for i in 0..8 {
-                for j in 0..8 {
-                    m[i][j] += acc[i][j] as f64;
-                }
-                b[i] += acc_b[i] as f64;
-            }
-            *acc = [[0.0; 8]; 8];
-            *acc_b = [0.0; 8];
-        };
-        for ((phi, &sv), &r) in scratch.phi.iter().zip(&scratch.speed).zip(&scratch.res) {
-            let u = r * inv_c;
-            if u.abs() >= 1.0 || u.is_nan() {
-                continue;
-            }
-            let w = (1.0 - u * u) * (1.0 - u * u);
-            for i in 0..8 {
-                let wi = w * phi[i];
-                for j in 0..8 {
-                    acc[i][j] += wi * phi[j];
-                }
-                acc_b[i] += wi * sv;
-            }
-            in_block += 1;
-            if in_block == ACC_BLOCK {
-                flush(&mut acc, &mut acc_b, &mut m, &mut b);
-                in_block = 0;
-            }
-        }
-        flush(&mut acc, &mut acc_b, &mut m, &mut b);
+        kernels::normal_equations(phi, speed, res, inv_c, &mut m, &mut b);
         match solve8_free(&mut m, &mut b, free) {
             Some(x) => {
                 best.a = x;
-                for k in 0..8 {
-                    model[k] = x[k] as f32;
-                }
+                model = std::array::from_fn(|k| x[k] as f32);
             }
             None => break,
         }
@@ -1087,10 +1062,12 @@ impl ImoDetector {
                 &self.warped.view(),
                 border,
                 min_g2,
-                &mut self.speed,
-                &mut self.nx,
-                &mut self.ny,
-                &mut self.grad,
+                NormalFlow {
+                    speed: &mut self.speed,
+                    nx: &mut self.nx,
+                    ny: &mut self.ny,
+                    grad: &mut self.grad,
+                },
             );
             self.samples.clear();
             let st = p.fit_stride;
@@ -1124,8 +1101,14 @@ impl ImoDetector {
             } else {
                 (PlanarFlow::default(), PlanarFlow::default())
             };
-            let (mut g, sigma) =
-                fit_planar(&self.samples, &GROUND_TERMS, &g0, iters, &mut self.scratch);
+            self.scratch.load(&self.samples);
+            let (mut g, sigma) = fit_planar_loaded(
+                0..self.samples.len(),
+                &GROUND_TERMS,
+                &g0,
+                iters,
+                &mut self.scratch,
+            );
             if p.far_field && sigma.is_finite() {
                 // Two layers split by a row: the far field above, the ground below.
                 let mut f = f0;
@@ -1145,16 +1128,9 @@ impl ImoDetector {
                     } else {
                         (PlanarFlow::default(), PlanarFlow::default())
                     };
-                    f = fit_planar(
-                        &self.samples[..idx],
-                        &FAR_TERMS,
-                        &fi,
-                        iters,
-                        &mut self.scratch,
-                    )
-                    .0;
-                    g = fit_planar(
-                        &self.samples[idx..],
+                    f = fit_planar_loaded(0..idx, &FAR_TERMS, &fi, iters, &mut self.scratch).0;
+                    g = fit_planar_loaded(
+                        idx..self.samples.len(),
                         &GROUND_TERMS,
                         &gi,
                         iters,
@@ -1192,45 +1168,27 @@ impl ImoDetector {
         let far_rows = if p.far_field { split + lh / 16 } else { 0 };
         let inv_half = 1.0 / half as f32;
         let inv_gref2 = 1.0 / (p.gradient_ref * p.gradient_ref);
-        for y in 0..lh {
-            let sp = self.speed.row(y);
-            let use_far = y < far_rows;
-            let (nxr, nyr, gr) = (self.nx.row(y), self.ny.row(y), self.grad.row(y));
-            let res = self.residual.row_mut(y);
-            let (vx, vy) = (self.viol.row_mut(y), self.viol_y.row_mut(y));
-            let yn = (y as f32 - cyc as f32) * inv_half;
-            for x in 0..lw {
-                let sv = sp[x];
-                if sv.is_nan() {
-                    res[x] = f32::NAN;
-                    vx[x] = 0.0;
-                    vy[x] = 0.0;
-                    continue;
-                }
-                let smp = Sample {
-                    row: y as u32,
-                    xn: (x as f32 - cxc as f32) * inv_half,
-                    yn,
-                    nx: nxr[x],
-                    ny: nyr[x],
-                    s: sv,
-                };
-                let mut r = smp.residual(&d32);
-                if use_far {
-                    let rf = smp.residual(&f32m);
-                    if rf.abs() < r.abs() {
-                        r = rf;
-                    }
-                }
-                res[x] = r.abs();
-                // The residual normal-flow vector, shrunk by the slack, capped, weighted.
-                let m = (r.abs() - tau).clamp(0.0, cap)
-                    * (gr[x] * gr[x] * inv_gref2).min(1.0)
-                    * r.signum();
-                vx[x] = m * nxr[x];
-                vy[x] = m * nyr[x];
-            }
-        }
+        residual_rows_into(
+            ResidualInputs {
+                speed: &self.speed,
+                nx: &self.nx,
+                ny: &self.ny,
+                grad: &self.grad,
+            },
+            ResidualModel {
+                ground: d32,
+                far: f32m,
+                far_rows,
+                centre: (cxc as f32, cyc as f32),
+                inv_half,
+                tau,
+                cap,
+                inv_gref2,
+            },
+            &mut self.residual,
+            &mut self.viol,
+            &mut self.viol_y,
+        );
         // Pooled residual vectors: coherent motion adds up, the antisymmetric residue of
         // misregistered edges and noise cancel; then the leaky temporal sum.
         box_mean_in_place(
@@ -1337,10 +1295,18 @@ impl ImoDetector {
             }
         }
         for y in 0..h {
-            let fr = self.flags.row((y >> level).min(lh - 1));
+            let ly = (y >> level).min(lh - 1);
+            if y > 0 && ((y - 1) >> level).min(lh - 1) == ly {
+                // The same working-level row as the row above: a copy.
+                out.mask
+                    .as_mut_slice()
+                    .copy_within((y - 1) * w..y * w, y * w);
+                continue;
+            }
+            let fr = self.flags.row(ly);
             let mrow = out.mask.row_mut(y);
-            for (x, m) in mrow.iter_mut().enumerate() {
-                *m = fr[(x >> level).min(lw - 1)];
+            for (i, run) in mrow.chunks_mut(1 << level).enumerate() {
+                run.fill(fr[i.min(lw - 1)]);
             }
         }
         out.objects = objects;
@@ -1758,11 +1724,107 @@ fn warp_planar_into(
     }
 }
 
+/// The normal-flow images of one frame (working level): the speed along the unit
+/// gradient, the unit gradient and its magnitude.
+struct NormalFlow<'a> {
+    speed: &'a mut Image<f32>,
+    nx: &'a mut Image<f32>,
+    ny: &'a mut Image<f32>,
+    grad: &'a mut Image<f32>,
+}
+
+/// [`normal_flow_reference`] with branch-free rows, compiled for AVX2 too and chosen
+/// at run time: the same `speed`, and the same `nx`, `ny`, `grad` where `speed` is
+/// not NaN (elsewhere they hold values no one reads).
+fn normal_flow_into(
+    cur: &ImageView<'_, u8>,
+    warped: &ImageView<'_, u8>,
+    border: usize,
+    min_g2: f32,
+    out: NormalFlow<'_>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::stabilize::has_avx2() {
+        // SAFETY: the CPU has just been checked for AVX2, all the function needs; it
+        // is the same safe code as `normal_flow_generic`.
+        #[allow(unsafe_code)]
+        unsafe {
+            normal_flow_avx2(cur, warped, border, min_g2, out)
+        };
+        return;
+    }
+    normal_flow_generic(cur, warped, border, min_g2, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn normal_flow_avx2(
+    cur: &ImageView<'_, u8>,
+    warped: &ImageView<'_, u8>,
+    border: usize,
+    min_g2: f32,
+    out: NormalFlow<'_>,
+) {
+    normal_flow_generic(cur, warped, border, min_g2, out);
+}
+
+#[inline(always)]
+fn normal_flow_generic(
+    cur: &ImageView<'_, u8>,
+    warped: &ImageView<'_, u8>,
+    border: usize,
+    min_g2: f32,
+    out: NormalFlow<'_>,
+) {
+    let (w, h) = cur.size();
+    let b = border.max(1);
+    for y in 0..h {
+        let sp = out.speed.row_mut(y);
+        if y < b || y + b >= h || 2 * b >= w {
+            sp.fill(f32::NAN);
+            continue;
+        }
+        sp[..b].fill(f32::NAN);
+        sp[w - b..].fill(f32::NAN);
+        // Columns b..w-b, and their neighbours one either side.
+        let n = w - 2 * b;
+        let (lo, hi) = (b - 1, w - b + 1);
+        let (c0, c1, c2) = (
+            &cur.row(y - 1)[b..w - b],
+            &cur.row(y)[lo..hi],
+            &cur.row(y + 1)[b..w - b],
+        );
+        let (w0, w1, w2) = (
+            &warped.row(y - 1)[b..w - b],
+            &warped.row(y)[lo..hi],
+            &warped.row(y + 1)[b..w - b],
+        );
+        let sp = &mut sp[b..w - b];
+        let nxr = &mut out.nx.row_mut(y)[b..w - b];
+        let nyr = &mut out.ny.row_mut(y)[b..w - b];
+        let gr = &mut out.grad.row_mut(y)[b..w - b];
+        for i in 0..n {
+            let ix = 0.25 * ((c1[i + 2] as f32 + w1[i + 2] as f32) - (c1[i] as f32 + w1[i] as f32));
+            let iy = 0.25 * ((c2[i] as f32 + w2[i] as f32) - (c0[i] as f32 + w0[i] as f32));
+            let it = c1[i + 1] as f32 - w1[i + 1] as f32;
+            let g2 = ix * ix + iy * iy;
+            let g = g2.sqrt();
+            let inv = 1.0 / g;
+            gr[i] = g;
+            sp[i] = if g2 < min_g2 { f32::NAN } else { -it * inv };
+            nxr[i] = ix * inv;
+            nyr[i] = iy * inv;
+        }
+    }
+}
+
 /// Normal flow of `cur` against `warped` (averaged central-difference gradients, the
 /// temporal difference): `speed` along the unit gradient `(nx, ny)`, NaN where the
-/// gradient is weaker than `sqrt(min_g2)` or within `border` of the edge.
+/// gradient is weaker than `sqrt(min_g2)` or within `border` of the edge. The scalar
+/// reference of [`normal_flow_into`].
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
-fn normal_flow_into(
+fn normal_flow_reference(
     cur: &ImageView<'_, u8>,
     warped: &ImageView<'_, u8>,
     border: usize,
@@ -1804,6 +1866,155 @@ fn normal_flow_into(
             nxr[x] = ix * inv;
             nyr[x] = iy * inv;
         }
+    }
+}
+
+/// The per-pixel inputs of [`residual_rows_into`] (working level).
+struct ResidualInputs<'a> {
+    speed: &'a Image<f32>,
+    nx: &'a Image<f32>,
+    ny: &'a Image<f32>,
+    grad: &'a Image<f32>,
+}
+
+/// The fitted fields and the evidence parameters of [`residual_rows_into`].
+#[derive(Clone, Copy)]
+struct ResidualModel {
+    ground: [f32; 8],
+    far: [f32; 8],
+    /// Rows above this one also take the far field's residual when smaller.
+    far_rows: usize,
+    centre: (f32, f32),
+    inv_half: f32,
+    tau: f32,
+    cap: f32,
+    inv_gref2: f32,
+}
+
+/// Per pixel: `res`, the magnitude of the residual normal flow (the smaller of the
+/// ground's and, above `far_rows`, the far field's; NaN without a usable gradient),
+/// and `(vx, vy)`, the residual normal-flow vector shrunk by the slack, capped and
+/// weighted by the gradient (0 without a usable gradient). Branch-free rows, compiled
+/// for AVX2 too and chosen at run time; the same arithmetic either way.
+fn residual_rows_into(
+    inp: ResidualInputs<'_>,
+    model: ResidualModel,
+    res: &mut Image<f32>,
+    vx: &mut Image<f32>,
+    vy: &mut Image<f32>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::stabilize::has_avx2() {
+        // SAFETY: the CPU has just been checked for AVX2, all the function needs; it
+        // is the same safe code as `residual_rows_generic`.
+        #[allow(unsafe_code)]
+        unsafe {
+            residual_rows_avx2(inp, model, res, vx, vy)
+        };
+        return;
+    }
+    residual_rows_generic(inp, model, res, vx, vy);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn residual_rows_avx2(
+    inp: ResidualInputs<'_>,
+    model: ResidualModel,
+    res: &mut Image<f32>,
+    vx: &mut Image<f32>,
+    vy: &mut Image<f32>,
+) {
+    residual_rows_generic(inp, model, res, vx, vy);
+}
+
+#[inline(always)]
+fn residual_rows_generic(
+    inp: ResidualInputs<'_>,
+    model: ResidualModel,
+    res: &mut Image<f32>,
+    vx: &mut Image<f32>,
+    vy: &mut Image<f32>,
+) {
+    let (w, h) = inp.speed.size();
+    let m = &model;
+    for y in 0..h {
+        let sp = &inp.speed.row(y)[..w];
+        let (nxr, nyr, gr) = (
+            &inp.nx.row(y)[..w],
+            &inp.ny.row(y)[..w],
+            &inp.grad.row(y)[..w],
+        );
+        let rr = &mut res.row_mut(y)[..w];
+        let (vxr, vyr) = (&mut vx.row_mut(y)[..w], &mut vy.row_mut(y)[..w]);
+        let yn = (y as f32 - m.centre.1) * m.inv_half;
+        let rows = ResidualRow {
+            sp,
+            nxr,
+            nyr,
+            gr,
+            rr,
+            vxr,
+            vyr,
+        };
+        if y < m.far_rows {
+            residual_row::<true>(rows, yn, m);
+        } else {
+            residual_row::<false>(rows, yn, m);
+        }
+    }
+}
+
+/// One row's slices of [`residual_rows_generic`], all of the image's width.
+struct ResidualRow<'a> {
+    sp: &'a [f32],
+    nxr: &'a [f32],
+    nyr: &'a [f32],
+    gr: &'a [f32],
+    rr: &'a mut [f32],
+    vxr: &'a mut [f32],
+    vyr: &'a mut [f32],
+}
+
+/// One row of [`residual_rows_generic`] (with the far field's residual when `FAR`),
+/// written to vectorize: selects instead of branches, `i32` columns.
+#[inline(always)]
+fn residual_row<const FAR: bool>(row: ResidualRow<'_>, yn: f32, m: &ResidualModel) {
+    #[inline(always)]
+    fn dot(x: f32, y: f32, nx: f32, ny: f32, a: &[f32; 8]) -> f32 {
+        // The terms of `Sample::basis` in its order, summed as `Sample::residual` does.
+        let r = nx * x + ny * y;
+        let b = [nx, nx * x, nx * y, ny, ny * x, ny * y, r * x, r * y];
+        let mut p = 0.0;
+        for k in 0..8 {
+            p += b[k] * a[k];
+        }
+        p
+    }
+    let n = row.sp.len().min(i32::MAX as usize);
+    let (sp, nxr, nyr, gr) = (&row.sp[..n], &row.nxr[..n], &row.nyr[..n], &row.gr[..n]);
+    let (rr, vxr, vyr) = (&mut row.rr[..n], &mut row.vxr[..n], &mut row.vyr[..n]);
+    for xi in 0..n as i32 {
+        let x = xi as usize;
+        let sv = sp[x];
+        let (nx, ny) = (nxr[x], nyr[x]);
+        let xn = (xi as f32 - m.centre.0) * m.inv_half;
+        let rg = sv - dot(xn, yn, nx, ny, &m.ground);
+        let r = if FAR {
+            let rf = sv - dot(xn, yn, nx, ny, &m.far);
+            if rf.abs() < rg.abs() { rf } else { rg }
+        } else {
+            rg
+        };
+        // `max`/`min` and `copysign` are `clamp` and `signum` where `r` is a number
+        // (every pixel whose value is kept).
+        let mag = (r.abs() - m.tau).max(0.0).min(m.cap)
+            * (gr[x] * gr[x] * m.inv_gref2).min(1.0)
+            * 1.0f32.copysign(r);
+        let valid = !sv.is_nan();
+        rr[x] = if valid { r.abs() } else { f32::NAN };
+        vxr[x] = if valid { mag * nx } else { 0.0 };
+        vyr[x] = if valid { mag * ny } else { 0.0 };
     }
 }
 
@@ -1927,6 +2138,115 @@ mod tests {
             }
         }
         assert!(differ <= 2, "{differ} pixels differ by more than 1");
+    }
+
+    #[test]
+    fn fast_normal_flow_matches_the_reference() {
+        let (w, h) = (37, 29);
+        let cur = Image::from_fn(w, h, |x, y| ((x * 37 + y * 91 + x * y) % 251) as u8);
+        let warped = Image::from_fn(w, h, |x, y| ((x * 41 + y * 83 + 3 * x * y) % 241) as u8);
+        for (border, min_g2) in [(1, 9.0), (3, 100.0), (20, 9.0)] {
+            let mut a: Vec<Image<f32>> = (0..4).map(|_| Image::new(w, h)).collect();
+            let mut b = a.clone();
+            let [s, x, y, g] = &mut a[..] else {
+                unreachable!()
+            };
+            normal_flow_into(
+                &cur.view(),
+                &warped.view(),
+                border,
+                min_g2,
+                NormalFlow {
+                    speed: s,
+                    nx: x,
+                    ny: y,
+                    grad: g,
+                },
+            );
+            let [s2, x2, y2, g2] = &mut b[..] else {
+                unreachable!()
+            };
+            normal_flow_reference(&cur.view(), &warped.view(), border, min_g2, s2, x2, y2, g2);
+            let mut valid = 0;
+            for i in 0..w * h {
+                let (p, q) = (a[0].as_slice()[i], b[0].as_slice()[i]);
+                assert_eq!(p.to_bits(), q.to_bits(), "speed {i}, border {border}");
+                if !p.is_nan() {
+                    valid += 1;
+                    for k in 1..4 {
+                        assert_eq!(a[k].as_slice()[i], b[k].as_slice()[i], "image {k} at {i}");
+                    }
+                }
+            }
+            assert!(border == 20 || valid > 100, "{valid} valid pixels");
+        }
+    }
+
+    #[test]
+    fn residual_rows_match_the_samples() {
+        let (w, h) = (23, 19);
+        let f = |k: usize| {
+            Image::from_fn(w, h, move |x, y| {
+                ((x * 7 + y * 13 + k) % 17) as f32 / 8.0 - 1.0
+            })
+        };
+        let speed = Image::from_fn(w, h, |x, y| {
+            if (x + 2 * y) % 5 == 0 {
+                f32::NAN
+            } else {
+                ((x * 3 + y) % 11) as f32 / 5.0 - 1.0
+            }
+        });
+        let (nx, ny, grad) = (f(1), f(2), Image::from_fn(w, h, |x, y| (x + y) as f32));
+        let model = ResidualModel {
+            ground: [0.3, -0.2, 0.1, 0.5, -0.4, 0.2, 0.05, -0.07],
+            far: [-0.1, 0.2, 0.0, 0.3, 0.1, 0.0, 0.0, 0.0],
+            far_rows: 7,
+            centre: (11.0, 9.0),
+            inv_half: 1.0 / 11.5,
+            tau: 0.2,
+            cap: 1.0,
+            inv_gref2: 1.0 / 256.0,
+        };
+        let (mut res, mut vx, mut vy) = (Image::new(w, h), Image::new(w, h), Image::new(w, h));
+        residual_rows_into(
+            ResidualInputs {
+                speed: &speed,
+                nx: &nx,
+                ny: &ny,
+                grad: &grad,
+            },
+            model,
+            &mut res,
+            &mut vx,
+            &mut vy,
+        );
+        for y in 0..h {
+            for x in 0..w {
+                let sv = speed.get(x, y);
+                if sv.is_nan() {
+                    assert!(res.get(x, y).is_nan() && vx.get(x, y) == 0.0 && vy.get(x, y) == 0.0);
+                    continue;
+                }
+                let smp = Sample {
+                    row: y as u32,
+                    xn: (x as f32 - 11.0) * model.inv_half,
+                    yn: (y as f32 - 9.0) * model.inv_half,
+                    nx: nx.get(x, y),
+                    ny: ny.get(x, y),
+                    s: sv,
+                };
+                let mut r = smp.residual(&model.ground);
+                if y < model.far_rows && smp.residual(&model.far).abs() < r.abs() {
+                    r = smp.residual(&model.far);
+                }
+                let g = grad.get(x, y);
+                let m = (r.abs() - 0.2).clamp(0.0, 1.0) * (g * g / 256.0).min(1.0) * r.signum();
+                assert_eq!(res.get(x, y), r.abs(), "({x}, {y})");
+                assert_eq!(vx.get(x, y), m * smp.nx, "({x}, {y})");
+                assert_eq!(vy.get(x, y), m * smp.ny, "({x}, {y})");
+            }
+        }
     }
 
     #[test]
