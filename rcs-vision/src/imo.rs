@@ -1345,13 +1345,18 @@ impl ImoDetector {
                     if yy == y && x == 0 {
                         break;
                     }
-                    for xx in xa..=xe {
-                        let n = self.labels.get(xx, yy);
+                    let (lr, exr, eyr, evr) = (
+                        &self.labels.row(yy)[xa..=xe],
+                        &self.ev_x.row(yy)[xa..=xe],
+                        &self.ev_y.row(yy)[xa..=xe],
+                        &self.evidence.row(yy)[xa..=xe],
+                    );
+                    for (i, &n) in lr.iter().enumerate() {
                         if n == 0 {
                             continue;
                         }
-                        let dot = ex * self.ev_x.get(xx, yy) + ey * self.ev_y.get(xx, yy);
-                        if dot <= cos_min * e * self.evidence.get(xx, yy) {
+                        let dot = ex * exr[i] + ey * eyr[i];
+                        if dot <= cos_min * e * evr[i] {
                             continue;
                         }
                         if l == 0 {
@@ -1520,13 +1525,14 @@ fn shift_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, (dx, dy): (isize, 
             continue;
         }
         let src = img.row(sy as usize);
-        for (x, o) in out.iter_mut().enumerate() {
-            let sx = x as isize + dx;
-            *o = if sx >= 0 && sx < w as isize {
-                src[sx as usize]
-            } else {
-                0.0
-            };
+        // out[x] = src[x + dx] for x in lo..hi, 0 elsewhere.
+        let lo = (-dx).clamp(0, w as isize) as usize;
+        let hi = (w as isize - dx).clamp(lo as isize, w as isize) as usize;
+        out[..lo].fill(0.0);
+        out[hi..].fill(0.0);
+        if lo < hi {
+            let s0 = (lo as isize + dx) as usize;
+            out[lo..hi].copy_from_slice(&src[s0..s0 + (hi - lo)]);
         }
     }
     std::mem::swap(img, tmp);
@@ -1534,8 +1540,30 @@ fn shift_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, (dx, dy): (isize, 
 
 /// Mean over the `(2r+1)^2` window (zero outside the image) in place; `tmp` is scratch
 /// of the same size, `acc` of one row. The vertical sums run along rows (one running
-/// sum per column, the same additions in the same order as a column walk).
+/// sum per column, the same additions in the same order as a column walk). Compiled
+/// for AVX2 too and chosen at run time (the same arithmetic).
 fn box_mean_in_place(img: &mut Image<f32>, tmp: &mut Image<f32>, acc: &mut Vec<f32>, r: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::stabilize::has_avx2() {
+        // SAFETY: the CPU has just been checked for AVX2, all the function needs; it
+        // is the same safe code as `box_mean_generic`.
+        #[allow(unsafe_code)]
+        unsafe {
+            box_mean_avx2(img, tmp, acc, r)
+        };
+        return;
+    }
+    box_mean_generic(img, tmp, acc, r);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn box_mean_avx2(img: &mut Image<f32>, tmp: &mut Image<f32>, acc: &mut Vec<f32>, r: usize) {
+    box_mean_generic(img, tmp, acc, r);
+}
+
+#[inline(always)]
+fn box_mean_generic(img: &mut Image<f32>, tmp: &mut Image<f32>, acc: &mut Vec<f32>, r: usize) {
     if r == 0 {
         return;
     }
@@ -2245,6 +2273,27 @@ mod tests {
                 assert_eq!(res.get(x, y), r.abs(), "({x}, {y})");
                 assert_eq!(vx.get(x, y), m * smp.nx, "({x}, {y})");
                 assert_eq!(vy.get(x, y), m * smp.ny, "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn shift_moves_and_zero_fills() {
+        let (w, h) = (9, 7);
+        let img = Image::from_fn(w, h, |x, y| (x * 10 + y) as f32 + 1.0);
+        for shift in [(0, 0), (2, -1), (-3, 2), (9, 0), (-12, 1), (1, 7)] {
+            let mut a = img.clone();
+            shift_in_place(&mut a, &mut Image::new(w, h), shift);
+            for y in 0..h {
+                for x in 0..w {
+                    let (sx, sy) = (x as isize + shift.0, y as isize + shift.1);
+                    let want = if (0..w as isize).contains(&sx) && (0..h as isize).contains(&sy) {
+                        img.get(sx as usize, sy as usize)
+                    } else {
+                        0.0
+                    };
+                    assert_eq!(a.get(x, y), want, "{shift:?} at ({x}, {y})");
+                }
             }
         }
     }
