@@ -614,6 +614,7 @@ fn fit_planar(
 /// ([`FitScratch::load`]), the median read from a histogram (to 1/256 px) and the
 /// normal equations accumulated in `f32` blocks (AVX2 kernels where the CPU has them);
 /// it agrees with [`fit_planar_reference`] to a few 1e-4 (tests).
+#[allow(clippy::needless_range_loop)] // matrix code reads better indexed
 fn fit_planar_loaded(
     range: std::ops::Range<usize>,
     free: &[bool; 8],
