@@ -27,20 +27,27 @@ fn bench_one(c: &mut Criterion, name: &str, params: ImoParams) {
         det.process(&f.view(), &mut out).unwrap();
     }
     if thread_cpu_ns().is_some() {
+        // The thread's CPU time may advance by scheduler ticks (4 ms here): rounds of
+        // 4 passes over the frames, and the mean as well as the median.
+        const PASSES: usize = 4;
         let mut per: Vec<f64> = (0..15)
             .map(|_| {
                 let t0 = thread_cpu_ns().unwrap_or(0);
-                for f in &frames {
-                    det.process(&f.view(), &mut out).unwrap();
+                for _ in 0..PASSES {
+                    for f in &frames {
+                        det.process(&f.view(), &mut out).unwrap();
+                    }
                 }
-                (thread_cpu_ns().unwrap_or(0) - t0) as f64 / frames.len() as f64
+                (thread_cpu_ns().unwrap_or(0) - t0) as f64 / (PASSES * frames.len()) as f64
             })
             .collect();
         per.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let ms = per[7] / 1e6;
+        let mean = per.iter().sum::<f64>() / per.len() as f64 / 1e6;
         println!(
-            "{name}: cpu {ms:.4} ms/frame = {:.0} frames/s (median of 15 rounds)",
-            1e3 / ms
+            "{name}: cpu {ms:.4} ms/frame = {:.0} frames/s (median of 15 rounds of {} frames; mean {mean:.4} ms)",
+            1e3 / ms,
+            PASSES * frames.len()
         );
     }
     let mut k = 0;
