@@ -282,6 +282,11 @@ pub struct StabilizeParams {
     /// Output pixels that the warped frame does not cover keep the previous output's
     /// value (a mosaic of the earlier frames) instead of black (false).
     pub border_hold: bool,
+    /// The frame's edge fades into the black fill over one pixel, taps outside the
+    /// frame counting as black in the bilinear blend (OpenCV's `warpAffine` with a
+    /// constant border), instead of the edge pixels being replicated over half a pixel
+    /// and black beyond (false).
+    pub border_blend: bool,
 }
 
 impl Default for StabilizeParams {
@@ -314,6 +319,7 @@ impl Default for StabilizeParams {
             direct_huber: 8.0,
             direct_region: 1.0,
             border_hold: false,
+            border_blend: false,
         }
     }
 }
@@ -464,7 +470,7 @@ impl StabilizeParams {
             min_inliers: n, irls_iterations: n, refine_iterations: n, fit_scale: b, smoothing: sm,
             time_constant_frames: f, window_lag_frames: n, max_correction_px: f, seed: n,
             direct_iterations: n, direct_level: n, direct_step: n, direct_huber: f,
-            direct_region: f, border_hold: b,
+            direct_region: f, border_hold: b, border_blend: b,
         );
         self.validate()
     }
@@ -592,7 +598,7 @@ pub fn warp_similarity_into(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
 ) {
-    warp::warp_fast(src, src_from_dst, dst, fill, None);
+    warp::warp_fast(src, src_from_dst, dst, fill, None, warp::Border::Replicate);
 }
 
 /// Inter-frame transformation fidelity: the mean PSNR (dB) between consecutive frames
@@ -2309,10 +2315,15 @@ impl Stabilizer {
         // out_from_in = S^-1 ∘ C; the warp samples the input at in_from_out.
         let out_from_in = s.inverse().compose(&entry.raw_sim);
         let in_from_out = entry.raw_sim.inverse().compose(&s);
+        let border = if self.params.border_blend {
+            warp::Border::Constant
+        } else {
+            warp::Border::Replicate
+        };
         if self.params.border_hold {
             let bg = self.last_out.view();
             let bg = (self.has_last_out && bg.size() == out.size()).then_some(&bg);
-            warp::warp_fast(frame, &in_from_out, out, 0, bg);
+            warp::warp_fast(frame, &in_from_out, out, 0, bg, border);
             let (w, h) = out.size();
             self.last_out.resize(w, h);
             for y in 0..h {
@@ -2320,7 +2331,7 @@ impl Stabilizer {
             }
             self.has_last_out = true;
         } else {
-            warp_similarity_into(frame, &in_from_out, out, 0);
+            warp::warp_fast(frame, &in_from_out, out, 0, None, border);
         }
         self.emitted = j + 1;
         StabilizedFrame {
@@ -2411,6 +2422,22 @@ mod tests {
         assert_eq!(out.get(19, 3), 7); // source at 20.5: outside
     }
 
+    #[test]
+    fn constant_border_fades_the_edge_into_the_fill() {
+        let img = Image::from_fn(20, 10, |_, _| 200u8);
+        let mut out = Image::new(20, 10);
+        let m = Similarity::new(1.0, 0.0, 0.5, -0.25);
+        warp::warp_fast(&img.view(), &m, &mut out.view_mut(), 0, None, warp::Border::Constant);
+        assert_eq!(out.get(5, 5), 200);
+        // Source x 19.5: half the blend outside. Source y -0.25: a quarter outside.
+        assert_eq!(out.get(19, 5), 100);
+        assert_eq!(out.get(5, 0), 150);
+        assert_eq!(out.get(19, 0), 75);
+        // The replicated border keeps the edge value within half a pixel.
+        warp::warp_fast(&img.view(), &m, &mut out.view_mut(), 0, None, warp::Border::Replicate);
+        assert_eq!((out.get(19, 5), out.get(5, 0)), (0, 200));
+    }
+
     fn noise_image(w: usize, h: usize, seed: u64) -> Image<u8> {
         let mut rng = SplitMix64::new(seed);
         Image::from_fn(w, h, |_, _| (rng.next_u64() >> 56) as u8)
@@ -2450,11 +2477,18 @@ mod tests {
             let mut fast = Image::new(dw, dh);
             let mut slow = Image::new(dw, dh);
             warp_similarity_into(&src.view(), &m, &mut fast.view_mut(), 7);
-            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7);
+            let replicate = warp::Border::Replicate;
+            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7, replicate);
             assert_eq!(fast, slow, "case {case}: {m:?} {sw}x{sh} -> {dw}x{dh}");
             // The baseline build of the same code (the dispatch above may take AVX2).
-            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None);
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None, replicate);
             assert_eq!(fast, slow, "generic, case {case}");
+            let constant = warp::Border::Constant;
+            warp::warp_fast(&src.view(), &m, &mut fast.view_mut(), 7, None, constant);
+            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7, constant);
+            assert_eq!(fast, slow, "constant border, case {case}");
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None, constant);
+            assert_eq!(fast, slow, "constant border, generic, case {case}");
         }
     }
 

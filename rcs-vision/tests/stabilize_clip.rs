@@ -4,8 +4,9 @@
 //! It doubles as a sweep for development: `STAB_DIRS` (colon-separated frame folders,
 //! default the clip) and `STAB_CONFIGS` (configurations separated by `;`, each a
 //! comma-separated list of `KEY=VALUE`, default `smoothing=lock`) print the ITF of
-//! every configuration on every folder (`STAB_OUT=DIR` also writes the last run's
-//! frames there):
+//! every configuration on every folder and the processing time per frame
+//! (`STAB_OUT=DIR` also writes each run's frames to `DIR/FOLDER-K`, K the
+//! configuration's position in the list):
 //!
 //! `STAB_CONFIGS='smoothing=lock;smoothing=lock,strips=16' cargo test --release -p
 //! rcs-vision --test stabilize_clip -- --nocapture`
@@ -20,8 +21,13 @@ fn load(dir: &PathBuf) -> Vec<Image<u8>> {
     paths.iter().map(|p| load_gray(p).expect("frame")).collect()
 }
 
-/// ITF in and out (central 70%) and the number of re-anchored frames.
-fn run(frames: &[Image<u8>], params: &StabilizeParams) -> (f64, f64, usize) {
+/// ITF in and out (central 70%), the number of re-anchored frames and the median
+/// processing time per frame (ms); the frames are written to `out` when given.
+fn run(
+    frames: &[Image<u8>],
+    params: &StabilizeParams,
+    out_dir: Option<PathBuf>,
+) -> (f64, f64, usize, f64) {
     let (w, h) = frames[0].size();
     let mut stab = Stabilizer::new(params.clone()).expect("params");
     let mut outs: Vec<Image<u8>> = vec![Image::new(w, h); frames.len()];
@@ -31,18 +37,22 @@ fn run(frames: &[Image<u8>], params: &StabilizeParams) -> (f64, f64, usize) {
         lost += usize::from(r.quality == rcs_vision::stabilize::Quality::Lost);
         outs[r.index as usize] = out.clone();
     };
+    let mut times = Vec::with_capacity(frames.len());
     for f in frames {
-        if let Some(r) = stab.process(&f.view(), &mut out.view_mut()).expect("frame") {
+        let t = std::time::Instant::now();
+        let r = stab.process(&f.view(), &mut out.view_mut()).expect("frame");
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        if let Some(r) = r {
             keep(r, &out);
         }
     }
     while let Some(r) = stab.finish(&mut out.view_mut()).expect("finish") {
         keep(r, &out);
     }
-    if let Ok(dir) = std::env::var("STAB_OUT") {
+    if let Some(dir) = out_dir {
         std::fs::create_dir_all(&dir).expect("STAB_OUT");
         for (k, o) in outs.iter().enumerate() {
-            let path = PathBuf::from(&dir).join(format!("frame{k:03}.png"));
+            let path = dir.join(format!("frame{k:03}.png"));
             rcs_vision::io::save_gray(&path, &o.view()).expect("write");
         }
     }
@@ -50,7 +60,8 @@ fn run(frames: &[Image<u8>], params: &StabilizeParams) -> (f64, f64, usize) {
     let itf_in = itf_psnr(&views, 0.7).expect("itf");
     let views: Vec<_> = outs.iter().map(|f| f.view()).collect();
     let itf_out = itf_psnr(&views, 0.7).expect("itf");
-    (itf_in, itf_out, lost)
+    times.sort_by(f64::total_cmp);
+    (itf_in, itf_out, lost, times[times.len() / 2])
 }
 
 #[test]
@@ -70,15 +81,19 @@ fn lock_mode_stabilizes_the_handheld_clip() {
     let configs = std::env::var("STAB_CONFIGS").unwrap_or_else(|_| "smoothing=lock".into());
     for dir in &dirs {
         let frames = load(dir);
-        for config in configs.split(';') {
+        for (k, config) in configs.split(';').enumerate() {
             let mut p = StabilizeParams::default();
             for kv in config.split(',').filter(|s| !s.is_empty()) {
                 let (k, v) = kv.split_once('=').expect("KEY=VALUE");
                 p.set(k, v).expect("parameter");
             }
-            let (itf_in, itf_out, lost) = run(&frames, &p);
+            let out_dir = std::env::var("STAB_OUT").ok().map(|o| {
+                let name = dir.file_name().map_or("clip".into(), |n| n.to_string_lossy());
+                PathBuf::from(o).join(format!("{name}-{k}"))
+            });
+            let (itf_in, itf_out, lost, ms) = run(&frames, &p, out_dir);
             println!(
-                "{}: [{config}] itf {itf_in:.3} -> {itf_out:.3} dB, {lost} lost",
+                "{}: [{config}] itf {itf_in:.3} -> {itf_out:.3} dB, {lost} lost, {ms:.3} ms/frame",
                 dir.display()
             );
             if *dir == clip && config == "smoothing=lock" {

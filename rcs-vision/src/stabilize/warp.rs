@@ -8,6 +8,17 @@
 use super::{Similarity, sample_u8_clamped};
 use crate::image::{ImageView, ImageViewMut};
 
+/// How a warp treats source positions near the image's edge.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Border {
+    /// Positions within half a pixel outside the image sample the replicated edge;
+    /// further out the pixel gets the fill (a hard edge).
+    Replicate,
+    /// Taps outside the image count as the fill value in the bilinear blend (OpenCV's
+    /// `BORDER_CONSTANT`): the edge fades into the fill over one pixel.
+    Constant,
+}
+
 /// Pixels per vector block.
 const LANES: usize = 16;
 /// 16.16 fixed point.
@@ -99,15 +110,16 @@ pub(super) fn warp_fast(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
     background: Option<&ImageView<'_, u8>>,
+    border: Border,
 ) {
     #[cfg(target_arch = "x86_64")]
     if super::has_avx2() {
         // SAFETY: `warp_avx2` only requires AVX2, which the CPU has just been checked
         // to support; it is the same safe code as `warp_generic`.
-        unsafe { warp_avx2(src, m, dst, fill, background) };
+        unsafe { warp_avx2(src, m, dst, fill, background, border) };
         return;
     }
-    warp_generic(src, m, dst, fill, background);
+    warp_generic(src, m, dst, fill, background, border);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -118,8 +130,9 @@ fn warp_avx2(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
     background: Option<&ImageView<'_, u8>>,
+    border: Border,
 ) {
-    warp_generic(src, m, dst, fill, background);
+    warp_generic(src, m, dst, fill, background, border);
 }
 
 /// [`warp_fast`] in the baseline instruction set. Pixels without a source get `fill`,
@@ -131,6 +144,7 @@ pub(super) fn warp_generic(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
     background: Option<&ImageView<'_, u8>>,
+    border: Border,
 ) {
     let background = background.filter(|b| b.size() == dst.size());
     let fill_span = |out: &mut [u8], y: usize, xs: std::ops::Range<usize>| match background {
@@ -150,11 +164,11 @@ pub(super) fn warp_generic(
     }
     let s = Setup::new(m);
     // The fast path needs all four neighbours inside; a sample is taken at all when
-    // the position is within half a pixel of the image.
+    // the position is within half a pixel of the image (replicated border) or one of
+    // its taps is inside (constant border).
     let fast_x = (0, ((sw - 1) as i64) << 16);
     let fast_y = (0, ((sh - 1) as i64) << 16);
-    let valid_x = (-(1i64 << 15), ((sw as i64) << 16) - (1 << 15));
-    let valid_y = (-(1i64 << 15), ((sh as i64) << 16) - (1 << 15));
+    let (valid_x, valid_y) = valid_ranges(sw, sh, border);
     for y in 0..dh {
         let (fx0, fy0) = s.row_start(y);
         let at = |x: i64| (fx0 + s.ax * x, fy0 + s.ay * x);
@@ -199,8 +213,7 @@ pub(super) fn warp_generic(
         fill_span(out, y, vb + 1..dw);
         let clamped = |x: usize| -> u8 {
             let (fx, fy) = at(x as i64);
-            let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
-            v.round().clamp(0.0, 255.0) as u8
+            edge_sample(src, fx, fy, fill, border)
         };
         if xa > xb {
             for (x, o) in out.iter_mut().enumerate().take(vb + 1).skip(va) {
@@ -216,6 +229,49 @@ pub(super) fn warp_generic(
             *o = clamped(x);
         }
         fast_row(src, &s, (fx0, fy0), &mut out[xa..=xb], xa);
+    }
+}
+
+/// The source positions (16.16) that give a sample rather than the fill, per axis:
+/// half-open ranges.
+fn valid_ranges(sw: usize, sh: usize, border: Border) -> ((i64, i64), (i64, i64)) {
+    let range = |n: usize| match border {
+        Border::Replicate => (-(1i64 << 15), ((n as i64) << 16) - (1 << 15)),
+        // Some tap inside: floor(f) + 1 >= 0 and floor(f) <= n - 1, and a weight on it.
+        Border::Constant => (-(1i64 << 16) + 1, (n as i64) << 16),
+    };
+    (range(sw), range(sh))
+}
+
+/// A sample near the edge (not all four taps inside): the replicated edge, or the
+/// bilinear blend with taps outside counted as `fill` (the fast path's weights, so a
+/// fully inside position gives the fast path's value).
+fn edge_sample(src: &ImageView<'_, u8>, fx: i64, fy: i64, fill: u8, border: Border) -> u8 {
+    match border {
+        Border::Replicate => {
+            let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
+            v.round().clamp(0.0, 255.0) as u8
+        }
+        Border::Constant => {
+            let (sw, sh) = src.size();
+            let (xi, yi) = (fx >> 16, fy >> 16);
+            let tap = |x: i64, y: i64| {
+                if (0..sw as i64).contains(&x) && (0..sh as i64).contains(&y) {
+                    src.row(y as usize)[x as usize]
+                } else {
+                    fill
+                }
+            };
+            let (wx, wy) = (((fx >> 8) & 0xff) as u32, ((fy >> 8) & 0xff) as u32);
+            bilinear(
+                tap(xi, yi),
+                tap(xi + 1, yi),
+                tap(xi, yi + 1),
+                tap(xi + 1, yi + 1),
+                wx,
+                wy,
+            )
+        }
     }
 }
 
@@ -357,6 +413,7 @@ pub(super) fn warp_reference(
     src_from_dst: &Similarity,
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
+    border: Border,
 ) {
     let (sw, sh) = src.size();
     let (dw, dh) = dst.size();
@@ -370,9 +427,7 @@ pub(super) fn warp_reference(
     let m = src_from_dst;
     let ax = (m.a * ONE).round() as i64;
     let ay = (m.b * ONE).round() as i64;
-    let (lo_x, lo_y) = (-(1i64 << 15), -(1i64 << 15));
-    let hi_x = ((sw as i64) << 16) - (1 << 15);
-    let hi_y = ((sh as i64) << 16) - (1 << 15);
+    let ((lo_x, hi_x), (lo_y, hi_y)) = valid_ranges(sw, sh, border);
     let fast_x = (0, ((sw - 1) as i64) << 16);
     let fast_y = (0, ((sh - 1) as i64) << 16);
     for y in 0..dh {
@@ -404,8 +459,7 @@ pub(super) fn warp_reference(
             } else if fx < lo_x || fx >= hi_x || fy < lo_y || fy >= hi_y {
                 fill
             } else {
-                let v = sample_u8_clamped(src, fx as f64 / ONE, fy as f64 / ONE);
-                v.round().clamp(0.0, 255.0) as u8
+                edge_sample(src, fx, fy, fill, border)
             };
         }
     }
