@@ -46,20 +46,7 @@ fn rcs() -> Command {
 fn stabilizes_a_folder_and_reports_json() {
     let input = shaken_folder("ok", 6);
     let out = tmp("ok-out");
-    let o = rcs()
-        .args([
-            "stabilize",
-            input.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-            "--set",
-            "smoothing=lock",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let j = stabilize_json(&input, &out, &["--set", "smoothing=lock"]);
     assert_eq!(j["frames"], 6);
     assert_eq!(j["transforms"].as_array().unwrap().len(), 6);
     let (i, f) = (
@@ -69,6 +56,57 @@ fn stabilizes_a_folder_and_reports_json() {
     assert!(f > i + 5.0, "itf {i} -> {f}");
     assert!(j["ms_per_frame"].as_f64().unwrap() > 0.0);
     assert!(out.join("f00.png").exists() && out.join("f05.png").exists());
+    for d in [input, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn the_itf_preset_locks_and_set_applies_on_top() {
+    let input = shaken_folder("preset", 6);
+    let out = tmp("preset-out");
+    let run = |extra: &[&str]| stabilize_json(&input, &out, extra);
+    let itf = |j: &serde_json::Value| j["itf_psnr_out"].as_f64().unwrap();
+    let locked = run(&["--preset", "itf"]);
+    assert_eq!(locked["preset"], "itf");
+    let paper = run(&[]);
+    assert_eq!(paper["preset"], "paper");
+    // Pure shake: locking removes it, the low-pass only damps it.
+    assert!(itf(&locked) > itf(&paper) + 3.0, "{locked} {paper}");
+    let overridden = run(&["--preset", "itf", "--set", "smoothing=low_pass"]);
+    assert!(
+        itf(&overridden) < itf(&locked) - 3.0,
+        "{overridden} {locked}"
+    );
+    fails_with(
+        &[
+            "stabilize",
+            input.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--preset",
+            "shiny",
+        ],
+        "preset",
+    );
+    for d in [input, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+/// `rcs stabilize INPUT --out OUT --json EXTRA...`, which must succeed: its JSON.
+fn stabilize_json(input: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "stabilize",
+        input.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let o = rcs().args(&args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
 }
 
 fn fails_with(args: &[&str], needle: &str) {
@@ -131,4 +169,7 @@ fn bad_input_is_a_clear_error() {
         ],
         "patch_radius",
     );
+    for d in [one, out, empty, mixed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -6,7 +6,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::image::Image;
 use rcs_vision::stabilize::{
-    MotionEstimator, Similarity, Smoothing, StabilizeParams, Stabilizer, warp_similarity_into,
+    MotionEstimator, Similarity, StabilizeParams, Stabilizer, warp_similarity_into,
 };
 use rcs_vision::synthetic::{SplitMix64, Texture};
 use std::hint::black_box;
@@ -168,19 +168,17 @@ fn benches(c: &mut Criterion) {
     {
         run(c, "stabilize_handheld_640x352", frames, Default::default());
     }
-    // The configuration of the ITF comparison with OpenCV: lock, held borders, two
-    // direct refinement steps on every second pixel of level 1.
+    // The configuration of the ITF comparison with OpenCV (`StabilizeParams::itf`):
+    // lock, black borders blended as OpenCV's warpAffine does, 8 features per strip.
     if let Some(frames) = &clip
         && selected("stabilize_handheld_itf_640x352")
     {
-        let p = StabilizeParams {
-            smoothing: Smoothing::Lock,
-            border_hold: true,
-            direct_iterations: 2,
-            direct_step: 2,
-            ..Default::default()
-        };
-        run(c, "stabilize_handheld_itf_640x352", frames, p);
+        run(
+            c,
+            "stabilize_handheld_itf_640x352",
+            frames,
+            StabilizeParams::itf(),
+        );
     }
 }
 

@@ -22,6 +22,11 @@
 //! raw path with bilinear interpolation. When tracking is lost (too few inliers) it
 //! re-anchors: the path restarts at the current frame instead of drifting.
 //!
+//! The defaults ([`StabilizeParams::preset`] `paper`) suit a robot's camera: the
+//! low-pass lets intended motion through. [`StabilizeParams::itf`] (`itf`) locks to
+//! the first frame with OpenCV-style black borders, for clips and for the inter-frame
+//! fidelity comparison with OpenCV's usual stabilizer.
+//!
 //! ```
 //! use rcs_vision::image::Image;
 //! use rcs_vision::stabilize::{StabilizeParams, Stabilizer};
@@ -320,6 +325,46 @@ impl Default for StabilizeParams {
             direct_region: 1.0,
             border_hold: false,
             border_blend: false,
+        }
+    }
+}
+
+impl StabilizeParams {
+    /// The names [`StabilizeParams::preset`] knows.
+    pub const PRESETS: [&'static str; 2] = ["paper", "itf"];
+
+    /// A named parameter set: `paper` is [`Default`] (the paper's method with a causal
+    /// low-pass path, for a moving robot: intended motion passes);
+    /// `itf` is [`StabilizeParams::itf`].
+    ///
+    /// # Errors
+    /// [`VisionError::InvalidParameter`] naming `preset` for an unknown name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::default()),
+            "itf" => Ok(Self::itf()),
+            _ => Err(invalid(
+                "preset",
+                name,
+                "unknown stabilization preset (paper or itf)",
+            )),
+        }
+    }
+
+    /// The configuration for inter-frame fidelity on a clip, and for comparison with
+    /// OpenCV's usual feature-track stabilizer (which locks to the first frame and
+    /// leaves uncovered pixels black): lock mode, the frame's edge blended into the
+    /// black fill as OpenCV's `warpAffine` does (`border_blend`), and 8 features in
+    /// each of 8 strips instead of 4. All motion is removed, intended motion too, so
+    /// the picture drifts out of the frame on a pan: for clips, not for a robot's
+    /// camera.
+    pub fn itf() -> Self {
+        Self {
+            smoothing: Smoothing::Lock,
+            border_blend: true,
+            cells_per_strip: 8,
+            features_per_strip: 8,
+            ..Self::default()
         }
     }
 }
@@ -2427,14 +2472,28 @@ mod tests {
         let img = Image::from_fn(20, 10, |_, _| 200u8);
         let mut out = Image::new(20, 10);
         let m = Similarity::new(1.0, 0.0, 0.5, -0.25);
-        warp::warp_fast(&img.view(), &m, &mut out.view_mut(), 0, None, warp::Border::Constant);
+        warp::warp_fast(
+            &img.view(),
+            &m,
+            &mut out.view_mut(),
+            0,
+            None,
+            warp::Border::Constant,
+        );
         assert_eq!(out.get(5, 5), 200);
         // Source x 19.5: half the blend outside. Source y -0.25: a quarter outside.
         assert_eq!(out.get(19, 5), 100);
         assert_eq!(out.get(5, 0), 150);
         assert_eq!(out.get(19, 0), 75);
         // The replicated border keeps the edge value within half a pixel.
-        warp::warp_fast(&img.view(), &m, &mut out.view_mut(), 0, None, warp::Border::Replicate);
+        warp::warp_fast(
+            &img.view(),
+            &m,
+            &mut out.view_mut(),
+            0,
+            None,
+            warp::Border::Replicate,
+        );
         assert_eq!((out.get(19, 5), out.get(5, 0)), (0, 200));
     }
 
@@ -2622,6 +2681,20 @@ mod tests {
         box_down2_into(&out, &mut half);
         assert_eq!(half.size(), (3, 2));
         assert!(half.pixels().all(|p| p == 90));
+    }
+
+    #[test]
+    fn presets_are_valid_and_unknown_names_are_errors() {
+        for name in StabilizeParams::PRESETS {
+            StabilizeParams::preset(name).unwrap().validate().unwrap();
+        }
+        assert_eq!(
+            StabilizeParams::preset("paper").unwrap(),
+            StabilizeParams::default()
+        );
+        assert_eq!(StabilizeParams::itf().smoothing, Smoothing::Lock);
+        let e = StabilizeParams::preset("shiny").unwrap_err().to_string();
+        assert!(e.contains("preset") && e.contains("shiny"), "{e}");
     }
 
     #[test]

@@ -257,3 +257,43 @@ fn border_hold_fills_uncovered_pixels_from_the_previous_output() {
     let itf = |o: &[Image<u8>]| itf_psnr(&o.iter().map(|f| f.view()).collect::<Vec<_>>(), 1.0);
     assert!(itf(&held).unwrap() > itf(&black).unwrap() + 1.0);
 }
+
+#[test]
+fn the_accumulated_path_does_not_drift() {
+    // Lock mode composes every inter-frame estimate into the path: a small bias per
+    // frame (in scale above all, which grows the black borders) would add up.
+    let (w, h) = (256, 160);
+    let tex = Texture::standard(31);
+    let mut rng = SplitMix64::new(38);
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let mut est = MotionEstimator::new(StabilizeParams::itf()).unwrap();
+    let (mut path, mut pose) = (Similarity::IDENTITY, Similarity::IDENTITY);
+    for k in 0..24 {
+        if k > 0 {
+            let d = Similarity::about(
+                1.0,
+                rng.uniform(-0.3, 0.3).to_radians(),
+                rng.uniform(-4.0, 4.0),
+                rng.uniform(-4.0, 4.0),
+                cx,
+                cy,
+            );
+            pose = pose.compose(&d);
+        }
+        let frame = render(&tex, &pose, w, h);
+        if let Some(m) = est.estimate(&frame.view()).unwrap() {
+            path = path.compose(&m.prev_from_cur);
+        } else {
+            assert_eq!(k, 0, "frame {k} lost");
+        }
+    }
+    let (ex, ey) = path.translation_at(cx, cy);
+    let (tx, ty) = pose.translation_at(cx, cy);
+    assert!((path.scale() - 1.0).abs() < 1e-3, "scale {}", path.scale());
+    let da = (path.angle() - pose.angle()).to_degrees();
+    assert!(da.abs() < 0.1, "angle drift {da} deg");
+    assert!(
+        (ex - tx).hypot(ey - ty) < 0.3,
+        "centre drift {ex} {ey} vs {tx} {ty}"
+    );
+}

@@ -3,12 +3,13 @@
 //!
 //! It doubles as a sweep for development: `STAB_DIRS` (colon-separated frame folders,
 //! default the clip) and `STAB_CONFIGS` (configurations separated by `;`, each a
-//! comma-separated list of `KEY=VALUE`, default `smoothing=lock`) print the ITF of
+//! comma-separated list of `KEY=VALUE`, where `preset=NAME` starts from that
+//! preset, default `smoothing=lock;preset=itf`) print the ITF of
 //! every configuration on every folder and the processing time per frame
 //! (`STAB_OUT=DIR` also writes each run's frames to `DIR/FOLDER-K`, K the
 //! configuration's position in the list):
 //!
-//! `STAB_CONFIGS='smoothing=lock;smoothing=lock,strips=16' cargo test --release -p
+//! `STAB_CONFIGS='preset=itf;preset=itf,strips=16' cargo test --release -p
 //! rcs-vision --test stabilize_clip -- --nocapture`
 
 use rcs_vision::image::Image;
@@ -78,17 +79,24 @@ fn lock_mode_stabilizes_the_handheld_clip() {
     let dirs: Vec<PathBuf> = std::env::var("STAB_DIRS")
         .map(|s| s.split(':').map(PathBuf::from).collect())
         .unwrap_or_else(|_| vec![clip.clone()]);
-    let configs = std::env::var("STAB_CONFIGS").unwrap_or_else(|_| "smoothing=lock".into());
+    let configs =
+        std::env::var("STAB_CONFIGS").unwrap_or_else(|_| "smoothing=lock;preset=itf".into());
     for dir in &dirs {
         let frames = load(dir);
         for (k, config) in configs.split(';').enumerate() {
             let mut p = StabilizeParams::default();
             for kv in config.split(',').filter(|s| !s.is_empty()) {
                 let (k, v) = kv.split_once('=').expect("KEY=VALUE");
-                p.set(k, v).expect("parameter");
+                if k == "preset" {
+                    p = StabilizeParams::preset(v).expect("preset");
+                } else {
+                    p.set(k, v).expect("parameter");
+                }
             }
             let out_dir = std::env::var("STAB_OUT").ok().map(|o| {
-                let name = dir.file_name().map_or("clip".into(), |n| n.to_string_lossy());
+                let name = dir
+                    .file_name()
+                    .map_or("clip".into(), |n| n.to_string_lossy());
                 PathBuf::from(o).join(format!("{name}-{k}"))
             });
             let (itf_in, itf_out, lost, ms) = run(&frames, &p, out_dir);
@@ -96,9 +104,9 @@ fn lock_mode_stabilizes_the_handheld_clip() {
                 "{}: [{config}] itf {itf_in:.3} -> {itf_out:.3} dB, {lost} lost, {ms:.3} ms/frame",
                 dir.display()
             );
-            if *dir == clip && config == "smoothing=lock" {
-                // The input is about 26.7 dB; a good similarity stabilizer gets above 36.
-                assert!(itf_out > itf_in + 8.0, "itf {itf_in} -> {itf_out}");
+            if *dir == clip && (config == "smoothing=lock" || config == "preset=itf") {
+                // The input is about 26.5 dB; a good similarity stabilizer gets above 36.
+                assert!(itf_out > itf_in + 9.0, "itf {itf_in} -> {itf_out}");
                 assert_eq!(lost, 0);
             }
         }

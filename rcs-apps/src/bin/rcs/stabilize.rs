@@ -79,6 +79,12 @@ pub struct Args {
     /// Output folder for the stabilized frames.
     #[arg(long)]
     pub out: PathBuf,
+    /// Start from a named parameter set: `paper` (the default: causal low-pass path,
+    /// intended motion passes) or `itf` (lock to the first frame with OpenCV-style
+    /// black borders: the configuration compared with OpenCV on inter-frame
+    /// fidelity). `--set` applies on top.
+    #[arg(long, value_name = "NAME", default_value = "paper")]
+    pub preset: String,
     /// Set a stabilization parameter (repeatable), e.g. `--set smoothing=lock`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -151,7 +157,7 @@ pub fn median(v: &mut [f64]) -> f64 {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<ExitCode> {
-    let mut params = StabilizeParams::default();
+    let mut params = StabilizeParams::preset(&args.preset)?;
     for s in &args.set {
         let (k, v) = split_set(s)?;
         params.set(k, v)?;
@@ -222,6 +228,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             .collect();
         let j = serde_json::json!({
             "frames": frames.len(),
+            "preset": args.preset,
             "width": w,
             "height": h,
             "ms_per_frame": ms,
