@@ -22,6 +22,11 @@
 //! raw path with bilinear interpolation. When tracking is lost (too few inliers) it
 //! re-anchors: the path restarts at the current frame instead of drifting.
 //!
+//! The defaults ([`StabilizeParams::preset`] `paper`) suit a robot's camera: the
+//! low-pass lets intended motion through. [`StabilizeParams::itf`] (`itf`) locks to
+//! the first frame with OpenCV-style black borders, for clips and for the inter-frame
+//! fidelity comparison with OpenCV's usual stabilizer.
+//!
 //! ```
 //! use rcs_vision::image::Image;
 //! use rcs_vision::stabilize::{StabilizeParams, Stabilizer};
@@ -282,6 +287,11 @@ pub struct StabilizeParams {
     /// Output pixels that the warped frame does not cover keep the previous output's
     /// value (a mosaic of the earlier frames) instead of black (false).
     pub border_hold: bool,
+    /// The frame's edge fades into the black fill over one pixel, taps outside the
+    /// frame counting as black in the bilinear blend (OpenCV's `warpAffine` with a
+    /// constant border), instead of the edge pixels being replicated over half a pixel
+    /// and black beyond (false).
+    pub border_blend: bool,
 }
 
 impl Default for StabilizeParams {
@@ -314,6 +324,47 @@ impl Default for StabilizeParams {
             direct_huber: 8.0,
             direct_region: 1.0,
             border_hold: false,
+            border_blend: false,
+        }
+    }
+}
+
+impl StabilizeParams {
+    /// The names [`StabilizeParams::preset`] knows.
+    pub const PRESETS: [&'static str; 2] = ["paper", "itf"];
+
+    /// A named parameter set: `paper` is [`Default`] (the paper's method with a causal
+    /// low-pass path, for a moving robot: intended motion passes);
+    /// `itf` is [`StabilizeParams::itf`].
+    ///
+    /// # Errors
+    /// [`VisionError::InvalidParameter`] naming `preset` for an unknown name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::default()),
+            "itf" => Ok(Self::itf()),
+            _ => Err(invalid(
+                "preset",
+                name,
+                "unknown stabilization preset (paper or itf)",
+            )),
+        }
+    }
+
+    /// The configuration for inter-frame fidelity on a clip, and for comparison with
+    /// OpenCV's usual feature-track stabilizer (which locks to the first frame and
+    /// leaves uncovered pixels black): lock mode, the frame's edge blended into the
+    /// black fill as OpenCV's `warpAffine` does (`border_blend`), and 8 features in
+    /// each of 8 strips instead of 4. All motion is removed, intended motion too, so
+    /// the picture drifts out of the frame on a pan: for clips, not for a robot's
+    /// camera.
+    pub fn itf() -> Self {
+        Self {
+            smoothing: Smoothing::Lock,
+            border_blend: true,
+            cells_per_strip: 8,
+            features_per_strip: 8,
+            ..Self::default()
         }
     }
 }
@@ -464,7 +515,7 @@ impl StabilizeParams {
             min_inliers: n, irls_iterations: n, refine_iterations: n, fit_scale: b, smoothing: sm,
             time_constant_frames: f, window_lag_frames: n, max_correction_px: f, seed: n,
             direct_iterations: n, direct_level: n, direct_step: n, direct_huber: f,
-            direct_region: f, border_hold: b,
+            direct_region: f, border_hold: b, border_blend: b,
         );
         self.validate()
     }
@@ -592,7 +643,7 @@ pub fn warp_similarity_into(
     dst: &mut ImageViewMut<'_, u8>,
     fill: u8,
 ) {
-    warp::warp_fast(src, src_from_dst, dst, fill, None);
+    warp::warp_fast(src, src_from_dst, dst, fill, None, warp::Border::Replicate);
 }
 
 /// Inter-frame transformation fidelity: the mean PSNR (dB) between consecutive frames
@@ -2309,10 +2360,15 @@ impl Stabilizer {
         // out_from_in = S^-1 ∘ C; the warp samples the input at in_from_out.
         let out_from_in = s.inverse().compose(&entry.raw_sim);
         let in_from_out = entry.raw_sim.inverse().compose(&s);
+        let border = if self.params.border_blend {
+            warp::Border::Constant
+        } else {
+            warp::Border::Replicate
+        };
         if self.params.border_hold {
             let bg = self.last_out.view();
             let bg = (self.has_last_out && bg.size() == out.size()).then_some(&bg);
-            warp::warp_fast(frame, &in_from_out, out, 0, bg);
+            warp::warp_fast(frame, &in_from_out, out, 0, bg, border);
             let (w, h) = out.size();
             self.last_out.resize(w, h);
             for y in 0..h {
@@ -2320,7 +2376,7 @@ impl Stabilizer {
             }
             self.has_last_out = true;
         } else {
-            warp_similarity_into(frame, &in_from_out, out, 0);
+            warp::warp_fast(frame, &in_from_out, out, 0, None, border);
         }
         self.emitted = j + 1;
         StabilizedFrame {
@@ -2411,6 +2467,36 @@ mod tests {
         assert_eq!(out.get(19, 3), 7); // source at 20.5: outside
     }
 
+    #[test]
+    fn constant_border_fades_the_edge_into_the_fill() {
+        let img = Image::from_fn(20, 10, |_, _| 200u8);
+        let mut out = Image::new(20, 10);
+        let m = Similarity::new(1.0, 0.0, 0.5, -0.25);
+        warp::warp_fast(
+            &img.view(),
+            &m,
+            &mut out.view_mut(),
+            0,
+            None,
+            warp::Border::Constant,
+        );
+        assert_eq!(out.get(5, 5), 200);
+        // Source x 19.5: half the blend outside. Source y -0.25: a quarter outside.
+        assert_eq!(out.get(19, 5), 100);
+        assert_eq!(out.get(5, 0), 150);
+        assert_eq!(out.get(19, 0), 75);
+        // The replicated border keeps the edge value within half a pixel.
+        warp::warp_fast(
+            &img.view(),
+            &m,
+            &mut out.view_mut(),
+            0,
+            None,
+            warp::Border::Replicate,
+        );
+        assert_eq!((out.get(19, 5), out.get(5, 0)), (0, 200));
+    }
+
     fn noise_image(w: usize, h: usize, seed: u64) -> Image<u8> {
         let mut rng = SplitMix64::new(seed);
         Image::from_fn(w, h, |_, _| (rng.next_u64() >> 56) as u8)
@@ -2450,11 +2536,18 @@ mod tests {
             let mut fast = Image::new(dw, dh);
             let mut slow = Image::new(dw, dh);
             warp_similarity_into(&src.view(), &m, &mut fast.view_mut(), 7);
-            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7);
+            let replicate = warp::Border::Replicate;
+            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7, replicate);
             assert_eq!(fast, slow, "case {case}: {m:?} {sw}x{sh} -> {dw}x{dh}");
             // The baseline build of the same code (the dispatch above may take AVX2).
-            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None);
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None, replicate);
             assert_eq!(fast, slow, "generic, case {case}");
+            let constant = warp::Border::Constant;
+            warp::warp_fast(&src.view(), &m, &mut fast.view_mut(), 7, None, constant);
+            warp::warp_reference(&src.view(), &m, &mut slow.view_mut(), 7, constant);
+            assert_eq!(fast, slow, "constant border, case {case}");
+            warp::warp_generic(&src.view(), &m, &mut fast.view_mut(), 7, None, constant);
+            assert_eq!(fast, slow, "constant border, generic, case {case}");
         }
     }
 
@@ -2588,6 +2681,20 @@ mod tests {
         box_down2_into(&out, &mut half);
         assert_eq!(half.size(), (3, 2));
         assert!(half.pixels().all(|p| p == 90));
+    }
+
+    #[test]
+    fn presets_are_valid_and_unknown_names_are_errors() {
+        for name in StabilizeParams::PRESETS {
+            StabilizeParams::preset(name).unwrap().validate().unwrap();
+        }
+        assert_eq!(
+            StabilizeParams::preset("paper").unwrap(),
+            StabilizeParams::default()
+        );
+        assert_eq!(StabilizeParams::itf().smoothing, Smoothing::Lock);
+        let e = StabilizeParams::preset("shiny").unwrap_err().to_string();
+        assert!(e.contains("preset") && e.contains("shiny"), "{e}");
     }
 
     #[test]
