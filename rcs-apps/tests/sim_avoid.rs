@@ -408,3 +408,52 @@ fn a_corridor_hazard_must_persist_unless_it_is_close() {
     let cmd = c.update(0.0, odo(0.0), Some(&obs(&close))).unwrap();
     assert_eq!(cmd.mode, AvoidMode::Stop);
 }
+
+#[test]
+fn a_corridor_alarm_with_corridor_turn_deg_turns_at_once_without_backing() {
+    let mut p = params();
+    p.set("corridor_turn_deg", "45").unwrap();
+    assert!(p.set("corridor_turn_deg", "-1").is_ok() && p.validate().is_err());
+    p.corridor_turn_deg = 45.0;
+    fn obs(f: &Image<f32>) -> DivergenceObservation<'_> {
+        DivergenceObservation {
+            field: f.view(),
+            pan_rad: 0.0,
+        }
+    }
+    // A surface off to the left in the corridor, under the urgent level: a quick turn to
+    // the right, no stopping time, no backing up.
+    let side = blob(25.0, 30.0, 0.8);
+    let mut a = Avoider::new(p.clone(), 0.0).unwrap();
+    let c = a.update(0.0, odo(0.0), Some(&obs(&side))).unwrap();
+    assert_eq!(c.mode, AvoidMode::TurnAway, "{c:?}");
+    assert_eq!(a.stops(), 1);
+    assert!(c.speed_m_s == 0.0 && c.turn_rate_rad_s < 0.0, "{c:?}");
+    assert!(
+        (c.heading_change_rad + 45f64.to_radians()).abs() < 1e-9,
+        "{c:?}"
+    );
+    // Turn as commanded until the angle is done: then it drives on (settles).
+    let (mut yaw, mut t, mut mode) = (0.0, 0.0, c.mode);
+    while mode == AvoidMode::TurnAway && t < 5.0 {
+        t += 0.05;
+        yaw += c.turn_rate_rad_s.signum() * 60f64.to_radians() * 0.05;
+        let c = a.update(t, OdometryReading::new(yaw, 0.0), None).unwrap();
+        assert!(c.speed_m_s >= 0.0, "{c:?}");
+        mode = c.mode;
+    }
+    assert_eq!(mode, AvoidMode::Settle);
+    assert!(
+        (yaw + 45f64.to_radians()).abs() < 6f64.to_radians(),
+        "{yaw}"
+    );
+    // Close (over the urgent level), or ahead: the full stop as before.
+    let close = blob(25.0, 30.0, 1.2);
+    let mut b = Avoider::new(p.clone(), 0.0).unwrap();
+    let c = b.update(0.0, odo(0.0), Some(&obs(&close))).unwrap();
+    assert_eq!(c.mode, AvoidMode::Stop);
+    let ahead = blob(-16.0, 16.0, 0.5);
+    let mut d = Avoider::new(p, 0.0).unwrap();
+    let c = d.update(0.0, odo(0.0), Some(&obs(&ahead))).unwrap();
+    assert_eq!(c.mode, AvoidMode::Stop);
+}

@@ -136,6 +136,11 @@ pub struct AvoidParams {
     /// A corridor test above this factor times the stop threshold stops the robot at once,
     /// whatever `corridor_persist` says (a close surface).
     pub corridor_urgent_factor: f64,
+    /// A stop raised by the corridor test alone, below its urgent level (see
+    /// `corridor_urgent_factor`) and not boxed in, turns this many degrees in place at
+    /// once instead: no stopping time, no backing up (most such alarms are surfaces
+    /// beside the path or noise, with a metre or more free ahead). 0: a full stop.
+    pub corridor_turn_deg: f64,
 }
 
 impl Default for AvoidParams {
@@ -182,11 +187,12 @@ impl Default for AvoidParams {
             settle_keep_overshoot: true,
             corridor_persist: 1,
             corridor_urgent_factor: 2.0,
+            corridor_turn_deg: 0.0,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor, corridor_turn_deg";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -259,6 +265,7 @@ impl AvoidParams {
             ("speed_ramp_m_s2", self.speed_ramp_m_s2),
             ("stall_time_s", self.stall_time_s),
             ("corridor_urgent_factor", self.corridor_urgent_factor),
+            ("corridor_turn_deg", self.corridor_turn_deg),
         ];
         for (name, v) in non_negative {
             check(
@@ -337,6 +344,7 @@ impl AvoidParams {
             "settle_keep_overshoot" => self.settle_keep_overshoot = parse_value(key, value)?,
             "corridor_persist" => self.corridor_persist = parse_value(key, value)?,
             "corridor_urgent_factor" => self.corridor_urgent_factor = parse_value(key, value)?,
+            "corridor_turn_deg" => self.corridor_turn_deg = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -492,6 +500,11 @@ impl HazardMaps {
                 .max(0.0);
             let d_c = f64::from(dc);
             if p.corridor_half_width_m > 0.0 && d_c > 1e-6 && bearing.abs() < 1.4 {
+                // A facing surface's depth. A flank beside the path (parallel to the
+                // motion) reads 2 du/dx = 4 V / Z, twice as much, so it is placed at half
+                // its lateral offset, into the corridor: most corridor stops. Reading
+                // columns as flanks (twice this depth) was measured: 12 collisions in the
+                // 26 min gauntlet, those flank alarms also catch chairs seen edge-on.
                 let depth = 2.0 * self.depth_speed_m_s / d_c;
                 if (depth * bearing.tan()).abs() < p.corridor_half_width_m && d_c > corridor_max {
                     corridor_max = d_c;
@@ -778,11 +791,13 @@ impl Avoider {
             } else {
                 0
             };
-            if f64::from(self.maps.ahead_mean) > p.stop_divergence_per_s
+            let ahead_alarm = f64::from(self.maps.ahead_mean) > p.stop_divergence_per_s;
+            let urgent =
+                f64::from(self.maps.corridor) > p.corridor_urgent_factor * p.stop_divergence_per_s;
+            if ahead_alarm
                 || all_hazard
                 || (corridor_alarm && self.corridor_streak >= p.corridor_persist)
-                || f64::from(self.maps.corridor)
-                    > p.corridor_urgent_factor * p.stop_divergence_per_s
+                || urgent
             {
                 self.corridor_streak = 0;
                 self.stops.retain(|&t| now_s - t <= p.boxed_in_window_s);
@@ -790,21 +805,29 @@ impl Avoider {
                     self.stops.push(now_s);
                 }
                 self.stops_total += 1;
+                // To the side with less divergence hazard. (Away from the side of the
+                // corridor column instead was measured worse: 5 collisions in the tuning
+                // runs against 0.)
                 self.turn_sign = self.freer_side();
                 let boxed = all_hazard || self.stops.len() >= p.boxed_in_stops;
+                let quick = p.corridor_turn_deg > 0.0 && !(boxed || ahead_alarm || urgent);
                 let angle = if boxed {
                     self.recoveries_total += 1;
                     self.stops.clear();
                     p.recovery_turn_deg
+                } else if quick {
+                    p.corridor_turn_deg
                 } else {
                     p.turn_away_deg
                 };
                 self.turn_left_rad = angle.to_radians();
                 self.turn_last_yaw = yaw_rad;
-                // A recovery stops first too.
+                // A recovery stops first too; a quick corridor turn does not.
                 self.enter(
                     if boxed {
                         AvoidMode::Recover
+                    } else if quick {
+                        AvoidMode::TurnAway
                     } else {
                         AvoidMode::Stop
                     },
