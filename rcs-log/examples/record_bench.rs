@@ -1,6 +1,6 @@
 //! Recording throughput: 256x256 gray images plus 20 small JSON channels per cycle.
 //!
-//! `cargo run --release -p rcs-log --example record_bench -- [--seconds 3] [--compression zstd|lz4|none] [--rate-mb 350] [--threads 0]`
+//! `cargo run --release -p rcs-log --example record_bench -- [--seconds 3] [--compression zstd|lz4|none] [--rate-mb 350] [--threads 0] [--queue 16384]`
 //!
 //! Three runs, each printing one JSON line:
 //! 1. `paced_1khz`: one image and 20 small messages every 1 ms;
@@ -54,11 +54,11 @@ struct Setup {
     small: Vec<ChannelId>,
 }
 
-fn config(comp: Compression, threads: u32) -> (RecorderConfig, Setup) {
+fn config(comp: Compression, threads: u32, queue: usize) -> (RecorderConfig, Setup) {
     let mut cfg = RecorderConfig {
         compression: comp,
         compression_threads: threads,
-        queue_capacity: 16384,
+        queue_capacity: queue,
         ..RecorderConfig::default()
     };
     let img = cfg.add_channel(
@@ -101,12 +101,19 @@ fn cpu_seconds(thread: bool) -> Option<f64> {
 }
 
 /// Run for `secs` at `period` per cycle (None: capacity mode). Prints a JSON line.
-fn run(name: &str, comp: Compression, threads: u32, period: Option<Duration>, secs: f64) {
+fn run(
+    name: &str,
+    comp: Compression,
+    threads: u32,
+    queue: usize,
+    period: Option<Duration>,
+    secs: f64,
+) {
     let frames = frames();
     let dir = std::env::temp_dir().join(format!("rcs_record_bench_{}", std::process::id()));
     let _ = std::fs::create_dir_all(&dir);
     let path = dir.join(format!("{name}.mcap"));
-    let (cfg, s) = config(comp, threads);
+    let (cfg, s) = config(comp, threads, queue);
     let rec = Recorder::start(&path, cfg).expect("start");
     let p = rec.producer();
     let small_json = serde_json::to_vec(&Axis {
@@ -218,15 +225,17 @@ fn main() {
     let comp: Compression = get("--compression", "lz4").parse().expect("--compression");
     let rate_mb: f64 = get("--rate-mb", "350").parse().expect("--rate-mb");
     let threads: u32 = get("--threads", "0").parse().expect("--threads");
+    let queue: usize = get("--queue", "16384").parse().expect("--queue");
     let per_cycle = f64::from(W * H) + SMALL as f64 * 55.0;
     let rate_period = Duration::from_secs_f64(per_cycle / (rate_mb * 1e6));
     run(
         "paced_1khz",
         comp,
         threads,
+        queue,
         Some(Duration::from_millis(1)),
         secs,
     );
-    run("paced_rate", comp, threads, Some(rate_period), secs);
-    run("capacity", comp, threads, None, secs);
+    run("paced_rate", comp, threads, queue, Some(rate_period), secs);
+    run("capacity", comp, threads, queue, None, secs);
 }
