@@ -247,7 +247,7 @@ fn calibrate_spin(period: Duration) -> (Duration, crate::realtime::RtOutcome) {
         target += p;
     }
     let spin = auto_spin(&mut late, period);
-    let pct = |q: f64| late[((late.len() as f64 * q).ceil() as usize).clamp(1, late.len()) - 1];
+    let pct = |q: f64| nearest_rank(&late, q);
     let outcome = crate::realtime::RtOutcome {
         request: format!(
             "auto spin: {} wake-ups late p50 {:.1} us, p99 {:.1} us, max {:.1} us -> spin {} us",
@@ -271,11 +271,16 @@ pub fn auto_spin(late_ns: &mut [u64], period: Duration) -> Duration {
     const FLOOR_NS: u64 = 20_000;
     let cap = (period.as_nanos() as u64 / 4).max(FLOOR_NS);
     late_ns.sort_unstable();
-    let p99 = match late_ns.len() {
-        0 => 0,
-        n => late_ns[((n as f64 * 0.99).ceil() as usize).clamp(1, n) - 1],
-    };
+    let p99 = nearest_rank(late_ns, 0.99);
     Duration::from_nanos(p99.saturating_mul(2).saturating_add(FLOOR_NS).min(cap))
+}
+
+/// The `q`-quantile (nearest rank) of `sorted`, 0 when it is empty.
+fn nearest_rank(sorted: &[u64], q: f64) -> u64 {
+    match sorted.len() {
+        0 => 0,
+        n => sorted[((n as f64 * q).ceil() as usize).clamp(1, n) - 1],
+    }
 }
 
 /// Touches `STACK_PREFAULT` bytes of the calling thread's stack, so that its cycles do
