@@ -1832,10 +1832,12 @@ mod tests {
         assert_eq!(solve3_scaled([0.0; 6], [1.0; 3]), [0.0; 3]);
     }
 
-    #[test]
-    fn fill_spreads_confident_flow_within_regions_only() {
-        // Two intensity regions; confident flow (1 left, -1 right) on every fourth column,
-        // noise elsewhere.
+    /// Two intensity regions; confident flow (1 left, -1 right, v 0.5) on every fourth
+    /// column, noise elsewhere: `fill(guide, u, v, confidence)` must spread each
+    /// region's flow over that region only. Shared by the grid and domain-transform fills.
+    pub(crate) fn assert_fills_within_regions(
+        fill: impl FnOnce(&Image<f32>, &mut Image<f32>, &mut Image<f32>, &Image<f32>),
+    ) {
         let (w, h) = (40, 20);
         let guide = Image::from_fn(w, h, |x, _| if x < 20 { 50.0 } else { 200.0 });
         let conf = Image::from_fn(w, h, |x, _| if x % 4 == 1 { 1.0 } else { 0.0 });
@@ -1845,9 +1847,7 @@ mod tests {
             _ => ((x * 7 + y * 3) % 5) as f32,
         });
         let mut v = Image::filled(w, h, 0.5f32);
-        let mut fill = GridFill::new(4.0, 10.0, 2);
-        fill.prepare(&guide);
-        fill.apply(&mut u, &mut v, &conf);
+        fill(&guide, &mut u, &mut v, &conf);
         for y in 0..h {
             for x in 0..w {
                 let expected = if x < 20 { 1.0 } else { -1.0 };
@@ -1859,6 +1859,15 @@ mod tests {
                 assert!((v.get(x, y) - 0.5).abs() < 1e-3);
             }
         }
+    }
+
+    #[test]
+    fn fill_spreads_confident_flow_within_regions_only() {
+        assert_fills_within_regions(|guide, u, v, conf| {
+            let mut fill = GridFill::new(4.0, 10.0, 2);
+            fill.prepare(guide);
+            fill.apply(u, v, conf);
+        });
     }
 
     #[test]

@@ -390,31 +390,11 @@ mod tests {
 
     #[test]
     fn fill_spreads_confident_flow_within_regions_only() {
-        // Two intensity regions; confident flow (1 left, -1 right) on every fourth column,
-        // noise elsewhere.
-        let (w, h) = (40, 20);
-        let guide = Image::from_fn(w, h, |x, _| if x < 20 { 50.0 } else { 200.0 });
-        let conf = Image::from_fn(w, h, |x, _| if x % 4 == 1 { 1.0 } else { 0.0 });
-        let mut u = Image::from_fn(w, h, |x, y| match (x % 4, x < 20) {
-            (1, true) => 1.0,
-            (1, false) => -1.0,
-            _ => ((x * 7 + y * 3) % 5) as f32,
+        crate::liu::tests::assert_fills_within_regions(|guide, u, v, conf| {
+            let mut fill = DtFill::new(4.0, 10.0, 2, 2, 0.0);
+            fill.prepare(guide);
+            fill.apply(u, v, conf);
         });
-        let mut v = Image::filled(w, h, 0.5f32);
-        let mut fill = DtFill::new(4.0, 10.0, 2, 2, 0.0);
-        fill.prepare(&guide);
-        fill.apply(&mut u, &mut v, &conf);
-        for y in 0..h {
-            for x in 0..w {
-                let expected = if x < 20 { 1.0 } else { -1.0 };
-                assert!(
-                    (u.get(x, y) - expected).abs() < 1e-3,
-                    "({x}, {y}): {}",
-                    u.get(x, y)
-                );
-                assert!((v.get(x, y) - 0.5).abs() < 1e-3);
-            }
-        }
     }
 
     #[test]
