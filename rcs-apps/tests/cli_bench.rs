@@ -45,4 +45,35 @@ fn bench_record_json_has_both_runs_and_the_ratio() {
     assert!(rec["dropped"].is_u64(), "{rec}");
     assert!(rec["image_mb_s"].as_f64().unwrap() > 0.0, "{rec}");
     assert!(v.get("late_p99_ratio_median").is_some());
+    // both conditions' rounds pooled into one p99 each
+    let pooled = &v["pooled"];
+    assert!(pooled["alone_late_us"]["p99"].is_number(), "{pooled}");
+    assert!(pooled["late_p99_ratio"].as_f64().unwrap() > 0.0, "{pooled}");
+    // default phase: deadlines halfway between whole milliseconds
+    assert_eq!(v["alone"][0]["deadline_phase_us"].as_f64(), Some(500.0));
+}
+
+#[test]
+fn bench_cycle_phase_is_checked_and_applied() {
+    let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
+        .args(["bench", "core", "--json", "--quick", "--cycle-phase", "250"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["servo_deadline_phase_us"].as_f64(), Some(250.0));
+    let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
+        .args(["bench", "core", "--quick", "--cycle-phase", "2000"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--cycle-phase") && err.contains("2000"),
+        "{err}"
+    );
 }

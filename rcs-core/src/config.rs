@@ -59,6 +59,30 @@ pub enum OverrunPolicy {
     Fault,
 }
 
+/// Where a real-time run places its cycles' deadlines on the clock (file field
+/// `cycle_phase`).
+///
+/// Linux's periodic tick interrupt fires at whole multiples of its period (1, 4 or 10 ms
+/// for `HZ` 1000, 250 or 100) of `CLOCK_MONOTONIC`; on a CPU that is not `nohz_full`
+/// it also interrupts a level thread spinning to its deadline, and one landing in the
+/// last microseconds before a deadline makes that cycle start late by the tick's cost
+/// (~10 us in a virtual machine). With a 1 ms servo and a 4 ms tick that is every fourth
+/// cycle, for the whole run, when the start happens to fall on that phase.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize)]
+pub enum CyclePhase {
+    /// Deadlines halfway between whole milliseconds (half the greatest common divisor
+    /// of 1 ms and the levels' periods after each millisecond), as far as they can be
+    /// from the tick. File: `cycle_phase: avoid_tick`.
+    #[default]
+    AvoidTick,
+    /// Deadlines wherever the start line falls (when the last level thread is set up).
+    /// File: `cycle_phase: free`.
+    Free,
+    /// Deadlines this long after each whole millisecond (below 1 ms). File:
+    /// `cycle_phase: 250` (microseconds).
+    Offset(Duration),
+}
+
 /// A period as written, before validation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum PeriodSpec {
@@ -281,6 +305,8 @@ pub struct HierarchyConfig {
     /// Lock the process's memory (`mlockall`) when a real-time run starts (tried and
     /// reported, see [`crate::realtime`]; file field `lock_memory`).
     pub lock_memory: bool,
+    /// Where real-time runs place the deadlines (file field `cycle_phase`).
+    pub cycle_phase: CyclePhase,
     /// The file it came from.
     pub file: Option<Arc<str>>,
     /// The file's text (kept for recorders' metadata).
@@ -308,6 +334,7 @@ impl HierarchyConfig {
             links: Vec::new(),
             event_capacity: 256,
             lock_memory: false,
+            cycle_phase: CyclePhase::AvoidTick,
             file: None,
             text: None,
             ignored_nodes: Vec::new(),
@@ -1284,6 +1311,7 @@ pub fn build(config: HierarchyConfig, registry: &Registry) -> Result<Hierarchy, 
     );
     let mut h = h;
     h.lock_memory = config.lock_memory;
+    h.cycle_phase = config.cycle_phase;
     h.record_rates = record_rates;
     if let Ok(mut set) = h.external_entries.lock() {
         *set = external;

@@ -65,6 +65,15 @@ impl Histogram {
         }
     }
 
+    /// Adds every value recorded in `other` (for pooling runs).
+    pub fn merge(&mut self, other: &Histogram) {
+        for (c, o) in self.counts.iter_mut().zip(other.counts.iter()) {
+            *c += o;
+        }
+        self.total += other.total;
+        self.max = self.max.max(other.max);
+    }
+
     /// Number of values recorded.
     pub fn count(&self) -> u64 {
         self.total
@@ -250,5 +259,29 @@ mod tests {
         let mut small = Histogram::default();
         small.record(3);
         assert_eq!(small.quantile(0.5), 3);
+    }
+
+    #[test]
+    fn merged_histograms_equal_one_fed_both() {
+        let (mut a, mut b, mut both) = (
+            Histogram::default(),
+            Histogram::default(),
+            Histogram::default(),
+        );
+        for v in 0..5_000u64 {
+            let x = v * v % 1_000_003;
+            if v % 3 == 0 {
+                a.record(x)
+            } else {
+                b.record(x * 7)
+            }
+            both.record(if v % 3 == 0 { x } else { x * 7 });
+        }
+        a.merge(&b);
+        assert_eq!(a.count(), both.count());
+        assert_eq!(a.max(), both.max());
+        for q in [0.0, 0.1, 0.5, 0.9, 0.99, 0.999, 1.0] {
+            assert_eq!(a.quantile(q), both.quantile(q), "q {q}");
+        }
     }
 }

@@ -23,6 +23,7 @@
 //!     ],
 //!     links: [(from: "planner.out", to: "axis")],   // superior.port -> subordinate
 //!     lock_memory: true,                    // mlockall in real time (tried, reported)
+//!     cycle_phase: avoid_tick,              // deadlines clear of the kernel tick | free | 250 (us)
 //! )
 //! ```
 
@@ -31,8 +32,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::config::{
-    EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec, RecordRate, ThreadOptions,
+    CyclePhase, EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig,
+    NodeSource, OverrunPolicy, PeriodSpec, RecordRate, ThreadOptions,
 };
 use crate::error::{ConfigError, ConfigErrors, Error, Loc};
 use crate::hierarchy::Hierarchy;
@@ -622,6 +623,7 @@ pub fn parse_config(text: &str, file: Option<&str>) -> Result<HierarchyConfig, C
         "links",
         "event_capacity",
         "lock_memory",
+        "cycle_phase",
     ];
     let Some(fields) = c.fields(&root, "the hierarchy", &top, &["Hierarchy"]) else {
         return Err(ConfigErrors(c.errs));
@@ -636,6 +638,27 @@ pub fn parse_config(text: &str, file: Option<&str>) -> Result<HierarchyConfig, C
             "seed" => cfg.seed = c.uint(v, k).unwrap_or(0),
             "event_capacity" => cfg.event_capacity = c.uint(v, k).unwrap_or(256) as usize,
             "lock_memory" => cfg.lock_memory = c.boolean(v, k).unwrap_or(false),
+            "cycle_phase" => match &v.v {
+                V::Num { f: us, .. } if us.is_finite() && (0.0..1000.0).contains(us) => {
+                    cfg.cycle_phase = CyclePhase::Offset(Duration::from_nanos((us * 1e3) as u64));
+                }
+                V::Num { f: us, .. } => c.err(
+                    v.start,
+                    "bad-phase",
+                    format!(
+                        "`cycle_phase`: {us} is not a number of microseconds from 0 to below 1000 (or `avoid_tick`, `free`)"
+                    ),
+                ),
+                _ => {
+                    if let Some(p) = c.ident(v, k, &["avoid_tick", "free", "microseconds below 1000"], |s| match s {
+                        "avoid_tick" => Some(CyclePhase::AvoidTick),
+                        "free" => Some(CyclePhase::Free),
+                        _ => None,
+                    }) {
+                        cfg.cycle_phase = p;
+                    }
+                }
+            },
             "fault_policy" => {
                 if let Some(p) = c.ident(v, k, &POLICIES, policy) {
                     cfg.fault_policy = p;

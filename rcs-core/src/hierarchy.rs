@@ -304,6 +304,8 @@ pub struct Hierarchy {
     pub(crate) stopped: bool,
     /// `mlockall` when a real-time run starts.
     pub(crate) lock_memory: bool,
+    /// Where real-time runs place the deadlines.
+    pub(crate) cycle_phase: crate::config::CyclePhase,
     pub(crate) record_rates: BTreeMap<String, crate::config::RecordRate>,
 }
 
@@ -335,6 +337,7 @@ impl Hierarchy {
             text,
             external_entries: Default::default(),
             lock_memory: false,
+            cycle_phase: crate::config::CyclePhase::AvoidTick,
             record_rates: BTreeMap::new(),
             now: HierarchyTime::ZERO,
             started: false,
@@ -490,6 +493,16 @@ impl Hierarchy {
     /// `true` after a safe stop was triggered.
     pub fn is_safe_stopped(&self) -> bool {
         self.shared.safe_stop.load(Ordering::Acquire)
+    }
+
+    /// `level`'s cycle statistics with their full histograms (late start, execution
+    /// time), for pooling runs or quantiles other than those in [`Self::diagnostics`];
+    /// None when the hierarchy has no such level.
+    pub fn level_stats(&self, level: Level) -> Option<&crate::diag::LevelStats> {
+        self.levels
+            .iter()
+            .find(|l| l.level == level)
+            .map(|l| &l.stats)
     }
 
     /// A diagnostics snapshot.

@@ -106,8 +106,8 @@ pub mod transport;
 pub use blackboard::{Blackboard, ReadGuard, Reader, Stamped, Topic, Writer};
 pub use command::{CommandInput, CommandOutput, EventQueue, Snapshot, Status, StatusState};
 pub use config::{
-    EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig, NodeSource,
-    OverrunPolicy, PeriodSpec, RecordRate, ThreadOptions, build,
+    CyclePhase, EntryConfig, FaultPolicy, HierarchyConfig, LevelConfig, LinkConfig, NodeConfig,
+    NodeSource, OverrunPolicy, PeriodSpec, RecordRate, ThreadOptions, build,
 };
 pub use diag::{Diagnostics, NodeState, Percentiles};
 pub use error::{ConfigError, ConfigErrors, Error, Loc};

@@ -12,6 +12,12 @@
 //! spin as refused in the level's `realtime` outcomes
 //! ([`check_spin_budget`](crate::realtime::check_spin_budget)).
 //!
+//! The origin `t0` is placed on the clock by the hierarchy's [`CyclePhase`]: by default
+//! every deadline falls halfway between two whole milliseconds of `CLOCK_MONOTONIC`,
+//! where the kernel's periodic tick (at whole multiples of 1, 4 or 10 ms) cannot
+//! interrupt the last microseconds of a spin ([`origin_ns`]; the offset used is
+//! [`RunReport::deadline_phase_us`]).
+//!
 //! When a cycle ends after the next deadline the level overran; its
 //! [`OverrunPolicy`] decides: `Skip` jumps to the next future deadline (time stays on
 //! the grid, the missed cycles are counted as skipped), `CatchUp` runs the missed
@@ -38,7 +44,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::config::OverrunPolicy;
+use crate::config::{CyclePhase, OverrunPolicy};
 use crate::diag::Diagnostics;
 use crate::error::Error;
 use crate::hierarchy::{Hierarchy, LevelRt, Shared, SystemEvent, SystemEventKind};
@@ -74,6 +80,10 @@ pub struct RunReport {
     pub diagnostics: Diagnostics,
     /// The reports of the levels probed ([`RealTimeExecutor::probe`]), lowest first.
     pub probes: Vec<ProbeReport>,
+    /// Where the deadlines fell: this many microseconds after each whole millisecond of
+    /// `CLOCK_MONOTONIC` (set by the hierarchy's [`CyclePhase`]; with levels whose
+    /// periods are not whole milliseconds, the first deadline's).
+    pub deadline_phase_us: f64,
 }
 
 /// Runs a [`Hierarchy`] in real time. See the [module docs](self).
@@ -102,6 +112,13 @@ impl RealTimeExecutor {
     pub fn probe(&mut self, level: Level, max_records: usize) -> &mut Self {
         self.probes.retain(|p| p.0 != level);
         self.probes.push((level, max_records));
+        self
+    }
+
+    /// Places the next runs' deadlines on the clock (default: the hierarchy file's
+    /// `cycle_phase`, else [`CyclePhase::AvoidTick`]).
+    pub fn cycle_phase(&mut self, phase: CyclePhase) -> &mut Self {
+        self.h.cycle_phase = phase;
         self
     }
 
@@ -135,7 +152,12 @@ impl RealTimeExecutor {
         // All levels share one origin, set once every thread is set up (pinned, at its
         // priority, stack touched), a little in the future so that they start aligned:
         // on a loaded machine, setting up can take longer than any fixed margin.
-        let start = StartLine::default();
+        let periods: Vec<u64> = h.levels.iter().map(|l| l.period.as_nanos()).collect();
+        let start = StartLine {
+            start_ns,
+            offset_ns: phase_offset_ns(h.cycle_phase, &periods),
+            ..StartLine::default()
+        };
         let wall = Instant::now();
         let mut spawn_err = None;
         let mut probes = Vec::new();
@@ -192,6 +214,12 @@ impl RealTimeExecutor {
             memory_lock,
             diagnostics: h.diagnostics(),
             probes,
+            deadline_phase_us: start
+                .t0
+                .load(Ordering::Acquire)
+                .wrapping_sub(start_ns)
+                .checked_rem(PHASE_GRID_NS)
+                .map_or(0.0, |r| r as f64 / 1e3),
         })
     }
 
@@ -349,10 +377,54 @@ struct StartLine {
     ready: AtomicUsize,
     /// `mono_ns` of the run's origin (0: not yet).
     t0: AtomicU64,
+    /// Hierarchy time at the origin, ns.
+    start_ns: u64,
+    /// Deadlines this long after each whole [`PHASE_GRID_NS`] (None: anywhere).
+    offset_ns: Option<u64>,
 }
 
 /// Margin between the last thread's check-in and the first deadline.
 const START_MARGIN_NS: u64 = 2_000_000;
+
+/// The grid the kernel's periodic tick lies on, for `HZ` 100, 250 and 1000.
+const PHASE_GRID_NS: u64 = 1_000_000;
+
+fn gcd(mut a: u64, mut b: u64) -> u64 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
+/// The offset after each whole millisecond at which `phase` puts the deadlines of levels
+/// with these periods (ns); None for [`CyclePhase::Free`].
+///
+/// Deadlines are `origin + k * period`: modulo 1 ms they take the values `offset + j *
+/// g` with `g` the greatest common divisor of 1 ms and the periods, so an offset of `g /
+/// 2` keeps every one of them at least `g / 2` from a whole millisecond.
+pub fn phase_offset_ns(phase: CyclePhase, periods: &[u64]) -> Option<u64> {
+    match phase {
+        CyclePhase::Free => None,
+        CyclePhase::Offset(d) => Some(d.as_nanos() as u64 % PHASE_GRID_NS),
+        CyclePhase::AvoidTick => {
+            let g = periods.iter().fold(PHASE_GRID_NS, |g, &p| gcd(g, p));
+            Some(g / 2)
+        }
+    }
+}
+
+/// The origin (`mono_ns` of hierarchy time `start_ns`): the first instant at or after
+/// `earliest` at which hierarchy time 0 would fall `offset_ns` after a whole millisecond
+/// (`earliest` itself for None).
+pub fn origin_ns(earliest: u64, start_ns: u64, offset_ns: Option<u64>) -> u64 {
+    let Some(offset) = offset_ns else {
+        return earliest;
+    };
+    let g = PHASE_GRID_NS;
+    // origin - start_ns = offset (mod g)
+    let want = (start_ns % g + offset % g) % g;
+    earliest + (want + g - earliest % g) % g
+}
 
 impl StartLine {
     /// Called by the spawning thread: waits until `threads` level threads checked in (or
@@ -361,8 +433,11 @@ impl StartLine {
         while self.ready.load(Ordering::Acquire) < threads && !stop.is_stopped() {
             std::thread::sleep(Duration::from_micros(200));
         }
-        self.t0
-            .store(mono_ns() + START_MARGIN_NS, Ordering::Release);
+        let earliest = mono_ns() + START_MARGIN_NS;
+        self.t0.store(
+            origin_ns(earliest, self.start_ns, self.offset_ns),
+            Ordering::Release,
+        );
     }
 
     /// Called by a level thread when set up; returns the origin.
@@ -508,6 +583,41 @@ mod tests {
     };
 
     const MS: u64 = 1_000_000;
+
+    #[test]
+    fn avoid_tick_puts_deadlines_halfway_between_whole_milliseconds() {
+        let ms = |x: f64| (x * MS as f64) as u64;
+        // 1 ms servo with slower levels: 0.5 ms after each millisecond
+        let phase = |p: &[u64]| phase_offset_ns(CyclePhase::AvoidTick, p);
+        assert_eq!(phase(&[ms(1.0), ms(10.0), ms(100.0)]), Some(ms(0.5)));
+        // 0.5 ms: deadlines at 0.25 and 0.75; 1.5 ms: at odd multiples of 0.25
+        assert_eq!(phase(&[ms(0.5), ms(5.0)]), Some(ms(0.25)));
+        assert_eq!(phase(&[ms(1.5), ms(15.0)]), Some(ms(0.25)));
+        assert_eq!(phase(&[]), Some(ms(0.5)));
+        assert_eq!(phase_offset_ns(CyclePhase::Free, &[MS]), None);
+        let offset = CyclePhase::Offset(Duration::from_micros(250));
+        assert_eq!(phase_offset_ns(offset, &[MS]), Some(ms(0.25)));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 256, ..Default::default() })]
+
+        /// The origin is within a millisecond after the earliest instant, and every
+        /// deadline `origin + k * period - start` lies `offset` after a whole millisecond.
+        #[test]
+        fn origin_is_the_next_instant_on_the_phase(
+            earliest in 0u64..1u64 << 50,
+            start in 0u64..1u64 << 50,
+            offset in 0u64..MS,
+            k in 0u64..10_000,
+        ) {
+            let o = origin_ns(earliest, start, Some(offset));
+            proptest::prop_assert!(o >= earliest && o < earliest + MS);
+            let nominal = start.div_ceil(MS) * MS + k * MS;
+            proptest::prop_assert_eq!((o + (nominal - start)) % MS, offset);
+            proptest::prop_assert_eq!(origin_ns(earliest, start, None), earliest);
+        }
+    }
 
     #[test]
     fn auto_spin_covers_the_99th_percentile_within_bounds() {

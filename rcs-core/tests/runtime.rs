@@ -386,6 +386,43 @@ fn real_time_setup_from_the_file_is_tried_and_reported() {
 }
 
 #[test]
+fn deadlines_fall_on_the_cycle_phase() {
+    let file = |phase: &str| {
+        format!(
+            r#"Hierarchy(
+    name: "phase",
+    {phase}
+    levels: [(level: Servo, period_ms: 1.0), (level: Prim, period_ms: 10.0)],
+    nodes: [(name: "s", kind: "counter", level: Servo, wires: {{"out": "s"}})],
+)"#
+        )
+    };
+    let r = Registry::with_builtins();
+    for (phase, want_us) in [
+        ("", 500.0),
+        ("cycle_phase: avoid_tick,", 500.0),
+        ("cycle_phase: 250,", 250.0),
+    ] {
+        let mut rt = RealTimeExecutor::new(load_str(&file(phase), None, &r).unwrap());
+        let report = rt.run_for(Duration::from_millis(5)).unwrap();
+        assert!(
+            (report.deadline_phase_us - want_us).abs() < 1e-6,
+            "{phase}: {}",
+            report.deadline_phase_us
+        );
+        assert!(report.diagnostics.levels[0].cycles + report.diagnostics.levels[0].skipped == 5);
+    }
+    // free: wherever the start falls, still reported
+    let mut rt = RealTimeExecutor::new(load_str(&file("cycle_phase: free,"), None, &r).unwrap());
+    rt.cycle_phase(CyclePhase::Offset(Duration::from_micros(100)));
+    let report = rt.run_for(Duration::from_millis(2)).unwrap();
+    assert!(
+        (report.deadline_phase_us - 100.0).abs() < 1e-6,
+        "the builder overrides the file"
+    );
+}
+
+#[test]
 fn spin_us_auto_sizes_the_spin_at_the_start_of_the_run() {
     let text = r#"Hierarchy(
     name: "auto_spin",

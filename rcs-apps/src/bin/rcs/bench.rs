@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use rcs_core::blackboard::standalone_entry;
 use rcs_core::{
-    HierarchyConfig, HierarchyTime, Level, LevelConfig, NodeConfig, OverrunPolicy, PeriodSpec,
-    RealTimeExecutor, Registry, SimExecutor, ThreadOptions,
+    CyclePhase, HierarchyConfig, HierarchyTime, Level, LevelConfig, NodeConfig, OverrunPolicy,
+    PeriodSpec, RealTimeExecutor, Registry, SimExecutor, ThreadOptions,
 };
 
 use serde_json::json;
@@ -70,6 +70,27 @@ pub struct Args {
     /// `record`: directory of the log (deleted after each run); default: the temp dir.
     #[arg(long)]
     pub record_dir: Option<std::path::PathBuf>,
+    /// Where the real-time runs put the deadlines (the file's `cycle_phase`):
+    /// `avoid_tick` (halfway between whole milliseconds, clear of the kernel tick),
+    /// `free` (wherever the start falls), or microseconds after each millisecond.
+    #[arg(long, default_value = "avoid_tick", value_parser = parse_cycle_phase)]
+    pub cycle_phase: CyclePhase,
+}
+
+/// `--cycle-phase`: `avoid_tick`, `free` or microseconds (0 to below 1000).
+fn parse_cycle_phase(s: &str) -> Result<CyclePhase, String> {
+    match s {
+        "avoid_tick" => Ok(CyclePhase::AvoidTick),
+        "free" => Ok(CyclePhase::Free),
+        _ => match s.parse::<f64>() {
+            Ok(us) if (0.0..1000.0).contains(&us) => {
+                Ok(CyclePhase::Offset(Duration::from_nanos((us * 1e3) as u64)))
+            }
+            _ => Err(format!(
+                "`{s}`: expected avoid_tick, free or microseconds from 0 to below 1000"
+            )),
+        },
+    }
 }
 
 /// The real-time options of the runs, from the command line.
@@ -79,6 +100,7 @@ pub(crate) struct RtOptions {
     pub(crate) pin: bool,
     pub(crate) lock_memory: bool,
     pub(crate) auto_spin: bool,
+    pub(crate) cycle_phase: CyclePhase,
 }
 
 impl RtOptions {
@@ -89,7 +111,15 @@ impl RtOptions {
             pin: args.pin,
             lock_memory: args.lock_memory,
             auto_spin: args.auto_spin,
+            cycle_phase: args.cycle_phase,
         }
+    }
+
+    /// A real-time executor for `h` with these options' cycle phase.
+    pub(crate) fn executor(&self, h: rcs_core::Hierarchy) -> RealTimeExecutor {
+        let mut ex = RealTimeExecutor::new(h);
+        ex.cycle_phase(self.cycle_phase);
+        ex
     }
 
     /// Thread options of the level at `index` (0: servo).
@@ -253,12 +283,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         pin: false,
         lock_memory: false,
         auto_spin: false,
+        cycle_phase: CyclePhase::Free,
     };
     let jitter_s = if args.quick { 0.2 } else { args.jitter_s };
     let servo = levels(HierarchyConfig::new("servo"), spin, false, rt_opts)
         .node(NodeConfig::kind("tick", "counter", Level::Servo).wire("out", "tick"))
         .build(&Registry::with_builtins())?;
-    let mut rt = RealTimeExecutor::new(servo);
+    let mut rt = rt_opts.executor(servo);
     let report = rt.run_for(Duration::from_secs_f64(jitter_s))?;
     let servo_level = &report.diagnostics.levels[0];
     let jitter = servo_level.late_start_us;
@@ -282,6 +313,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "servo_1khz_overruns": servo_level.overruns,
         "servo_1khz_seconds": jitter_s,
         "servo_1khz_realtime": servo_level.realtime,
+        "servo_deadline_phase_us": report.deadline_phase_us,
         "memory_lock": report.memory_lock,
         "servo_spin_us": args.spin_us,
         "sim_node_cycles_per_s": sim_rate,
@@ -294,7 +326,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     });
     if args.soak_s > 0.0 {
         let load_before = load_average();
-        let mut rt = RealTimeExecutor::new(two_hundred_nodes(spin, rt_opts)?);
+        let mut rt = rt_opts.executor(two_hundred_nodes(spin, rt_opts)?);
         rt.probe(Level::Servo, 256);
         let sampler = crate::bench_record::StatSampler::start(Duration::from_millis(5));
         let r = rt.run_for(Duration::from_secs_f64(args.soak_s))?;
@@ -308,6 +340,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             "memory_lock": r.memory_lock,
             "servo_overruns": s.overruns,
             "servo_late_us": s.late_start_us,
+            "deadline_phase_us": r.deadline_phase_us,
             "servo_exec_us": s.exec_us,
             "levels": r.diagnostics.levels,
             "servo_probe": crate::bench_record::probe_json(r.probes.first(), &samples, servo_cpu),

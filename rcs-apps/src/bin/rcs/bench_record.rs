@@ -10,7 +10,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use rcs_core::blackboard::Writer;
-use rcs_core::diag::LevelDiag;
+use rcs_core::diag::{Histogram, LevelDiag};
 use rcs_core::probe::{ProbeReport, mono_ns};
 use rcs_core::{
     Context, HierarchyConfig, Level, NodeConfig, NodeDecl, NodeError, Ports, RealTimeExecutor,
@@ -347,10 +347,16 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
     let load_before = load_average();
     let (mut alone, mut recording) = (Vec::new(), Vec::new());
     let (mut p99_ratios, mut p50_ratios) = (Vec::new(), Vec::new());
+    // every round's late starts pooled: one p99 per condition that a single round's
+    // bad luck cannot flip
+    let (mut pooled_a, mut pooled_b) = (Histogram::default(), Histogram::default());
     let mut realtime = Value::Null;
     for round in 0..args.rounds.max(1) {
-        let mut ex = RealTimeExecutor::new(servo_hierarchy(spin, rt)?);
+        let mut ex = rt.executor(servo_hierarchy(spin, rt)?);
         let (a, probe_a) = probed_run(&mut ex, secs, servo_cpu)?;
+        if let Some(s) = ex.hierarchy().level_stats(Level::Servo) {
+            pooled_a.merge(&s.late_start_ns);
+        }
         let la = a.diagnostics.levels[0].clone();
         realtime = json!({"servo": la.realtime, "memory_lock": a.memory_lock});
 
@@ -368,8 +374,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
             ..RecorderConfig::default()
         };
         let rec = HierarchyRecorder::start(&h, &path, config, &enc, &options)?;
-        let mut ex = RealTimeExecutor::new(h);
+        let mut ex = rt.executor(h);
         let (b, probe_b) = probed_run(&mut ex, secs, servo_cpu)?;
+        if let Some(s) = ex.hierarchy().level_stats(Level::Servo) {
+            pooled_b.merge(&s.late_start_ns);
+        }
         drop(ex);
         let report = rec.finish();
         let _ = std::fs::remove_file(&path);
@@ -386,10 +395,12 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         p50_ratios.push(lb.late_start_us.p50 / la.late_start_us.p50);
         let mut a_json = servo_json(&la);
         a_json["servo_probe"] = probe_a;
+        a_json["deadline_phase_us"] = json!(a.deadline_phase_us);
         alone.push(a_json);
         recording.push(json!({
             "servo": servo_json(&lb),
             "servo_probe": probe_b,
+            "deadline_phase_us": b.deadline_phase_us,
             "late_p99_ratio": lb.late_start_us.p99 / la.late_start_us.p99,
             "image_mb_s": mb_s(image_bytes),
             "encoded_mb_s": mb_s(report.message_bytes),
@@ -410,7 +421,15 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         "realtime": realtime,
         "load_average_1min_before": load_before,
         "load_average_1min_after": load_average(),
+        "cycle_phase": format!("{:?}", rt.cycle_phase),
         "late_p99_ratio_median": median(p99_ratios),
+        "pooled": {
+            "alone_late_us": pooled_a.summary_us(),
+            "recording_late_us": pooled_b.summary_us(),
+            "alone_late_p999_us": pooled_a.quantile(0.999) as f64 * 1e-3,
+            "recording_late_p999_us": pooled_b.quantile(0.999) as f64 * 1e-3,
+            "late_p99_ratio": pooled_b.quantile(0.99) as f64 / pooled_a.quantile(0.99).max(1) as f64,
+        },
         "late_p50_ratio_median": median(p50_ratios),
         "alone": alone,
         "recording": recording,
