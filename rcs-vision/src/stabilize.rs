@@ -483,11 +483,13 @@ impl StabilizeParams {
         Ok(())
     }
 
-    /// Sets one parameter from text (`--set KEY=VALUE`), then validates.
+    /// Sets one parameter from text (`--set KEY=VALUE`), then validates; on an error
+    /// `self` is left as it was.
     ///
     /// # Errors
     /// [`VisionError::InvalidParameter`] for an unknown key or a bad value.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
+        let mut next = self.clone();
         let n = "must be a non-negative integer";
         let f = "must be a number";
         let b = "must be true or false";
@@ -496,7 +498,7 @@ impl StabilizeParams {
             ($($field:ident: $why:expr),* $(,)?) => {
                 match key {
                     $(stringify!($field) => {
-                        self.$field = parse(stringify!($field), value, $why)?
+                        next.$field = parse(stringify!($field), value, $why)?
                     })*
                     _ => {
                         return Err(VisionError::InvalidParameter {
@@ -517,7 +519,9 @@ impl StabilizeParams {
             direct_iterations: n, direct_level: n, direct_step: n, direct_huber: f,
             direct_region: f, border_hold: b, border_blend: b,
         );
-        self.validate()
+        next.validate()?;
+        *self = next;
+        Ok(())
     }
 }
 
@@ -2704,6 +2708,10 @@ mod tests {
         assert_eq!(p.smoothing, Smoothing::Window);
         p.set("patch_radius", "4").unwrap();
         assert!(p.set("patch_radius", "0").is_err());
+        assert_eq!(
+            p.patch_radius, 4,
+            "a value that fails validation is not kept"
+        );
         assert!(p.set("nope", "1").is_err());
         assert!(p.set("strips", "x").is_err());
         let mut p = StabilizeParams::default();
