@@ -2,10 +2,12 @@
 
 use std::process::Command;
 
-/// Runs `rcs bench WHAT --json --quick`, checks it succeeded, and parses its output.
-fn bench_json(what: &str) -> serde_json::Value {
+/// Runs `rcs bench WHAT --json --quick EXTRA...`, checks it succeeded, and parses its
+/// output.
+fn bench_json_with(what: &str, extra: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
         .args(["bench", what, "--json", "--quick"])
+        .args(extra)
         .output()
         .unwrap();
     assert!(
@@ -14,6 +16,10 @@ fn bench_json(what: &str) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn bench_json(what: &str) -> serde_json::Value {
+    bench_json_with(what, &[])
 }
 
 #[test]
@@ -55,16 +61,7 @@ fn bench_record_json_has_both_runs_and_the_ratio() {
 
 #[test]
 fn bench_cycle_phase_is_checked_and_applied() {
-    let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
-        .args(["bench", "core", "--json", "--quick", "--cycle-phase", "250"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = bench_json_with("core", &["--cycle-phase", "250"]);
     assert_eq!(v["servo_deadline_phase_us"].as_f64(), Some(250.0));
     let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
         .args(["bench", "core", "--quick", "--cycle-phase", "2000"])
