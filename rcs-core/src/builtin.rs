@@ -93,6 +93,17 @@ struct Relay<T: Send + Sync + Clone + 'static> {
     out: Option<Writer<T>>,
 }
 
+/// The `relay_*` kinds: no parameters, reads `in`, writes `out`.
+fn relay<T: Send + Sync + Clone + 'static>(p: &Params) -> Result<NodeDecl, NodeError> {
+    let _: NoParams = p.parse()?;
+    Ok(NodeDecl::sp(Relay::<T> {
+        input: None,
+        out: None,
+    })
+    .reads::<T>("in")
+    .writes::<T>("out"))
+}
+
 impl<T: Send + Sync + Clone + 'static> SensoryProcessing for Relay<T> {
     fn configure(&mut self, ports: &mut Ports<'_>) -> Result<(), NodeError> {
         self.input = Some(ports.reader("in")?);
@@ -315,24 +326,8 @@ pub fn register_builtins(r: &mut Registry) {
         })
         .writes::<f64>("out"))
     });
-    let _ = r.register("relay_u64", |p: &Params| {
-        let _: NoParams = p.parse()?;
-        Ok(NodeDecl::sp(Relay::<u64> {
-            input: None,
-            out: None,
-        })
-        .reads::<u64>("in")
-        .writes::<u64>("out"))
-    });
-    let _ = r.register("relay_f64", |p: &Params| {
-        let _: NoParams = p.parse()?;
-        Ok(NodeDecl::sp(Relay::<f64> {
-            input: None,
-            out: None,
-        })
-        .reads::<f64>("in")
-        .writes::<f64>("out"))
-    });
+    let _ = r.register("relay_u64", relay::<u64>);
+    let _ = r.register("relay_f64", relay::<f64>);
     let _ = r.register("fault_injector", |p: &Params| {
         Ok(NodeDecl::sp(FaultInjector { p: p.parse()? }))
     });
