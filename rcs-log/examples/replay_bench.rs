@@ -26,6 +26,16 @@ fn hierarchy() -> Hierarchy {
         .expect("hierarchy")
 }
 
+/// Starts recording `h` into `path`, waiting for room rather than dropping (the runs
+/// are simulated).
+fn record(h: &Hierarchy, path: &std::path::Path, enc: &Encoders) -> HierarchyRecorder {
+    let config = RecorderConfig {
+        when_full: WhenFull::Wait,
+        ..RecorderConfig::default()
+    };
+    HierarchyRecorder::start(h, path, config, enc, &RecordOptions::default()).expect("record")
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let secs: u64 = args
@@ -39,17 +49,7 @@ fn main() {
     let (a, b) = (dir.join("a.mcap"), dir.join("b.mcap"));
     let enc = Encoders::with_builtins();
     let h = hierarchy();
-    let rec = HierarchyRecorder::start(
-        &h,
-        &a,
-        RecorderConfig {
-            when_full: WhenFull::Wait,
-            ..RecorderConfig::default()
-        },
-        &enc,
-        &RecordOptions::default(),
-    )
-    .expect("record");
+    let rec = record(&h, &a, &enc);
     let mut w = h.external_writer::<f64>("sensor").expect("writer");
     let mut sim = SimExecutor::new(h);
     let t_rec = Instant::now();
@@ -63,17 +63,7 @@ fn main() {
     let log = read_messages(&a, ReadLimits::default()).expect("read");
 
     let h = hierarchy();
-    let rec = HierarchyRecorder::start(
-        &h,
-        &b,
-        RecorderConfig {
-            when_full: WhenFull::Wait,
-            ..RecorderConfig::default()
-        },
-        &enc,
-        &RecordOptions::default(),
-    )
-    .expect("record");
+    let rec = record(&h, &b, &enc);
     let mut sim = SimExecutor::new(h);
     let r = replay(&log, &mut sim, &[], &Decoders::with_builtins()).expect("replay");
     let out = rec.finish().expect("finish");
