@@ -85,6 +85,7 @@ fn cpu_report() {
             continue;
         };
         let _ = liu.compute_into(&views, 2, &mut flow);
+        liu.reset_stage_times();
         let (Some(t0), w0) = (thread_cpu_seconds(), std::time::Instant::now()) else {
             return;
         };
@@ -101,6 +102,23 @@ fn cpu_report() {
             cpu * 1e6,
             1.0 / cpu,
             wall * 1e6
+        );
+        // Each stage's share of the wall time (the load inflates all of them alike).
+        let s = liu.stage_times();
+        let total = s.pyramid + s.warp + s.hermite + s.fit + s.fill + s.other;
+        let pct = |x: f64| 100.0 * x / total;
+        println!(
+            "  stages (% of wall): pyramid {:.1}, warp {:.1}, hermite {:.1}, fit {:.1} \
+             (products {:.1}, moments {:.1}, solve {:.1}), fill {:.1}, other {:.1}",
+            pct(s.pyramid),
+            pct(s.warp),
+            pct(s.hermite),
+            pct(s.fit),
+            pct(s.products),
+            pct(s.moments),
+            pct(s.fit - s.products - s.moments),
+            pct(s.fill),
+            pct(s.other)
         );
     }
 }

@@ -161,6 +161,9 @@ pub struct LiuParams {
     pub fill_guide_sigma: f32,
     /// Warp-and-refit passes per level above the finest (0: `warps`).
     pub coarse_warps: usize,
+    /// Rounds of the fill-in after every pass but the last of each level (0:
+    /// `fill_iterations`): the passes in between only steer the next warp.
+    pub pass_fill_iterations: usize,
     /// 3x3 median of the flow after every warp pass (before the next warp), as in Sun,
     /// Roth and Black's "Secrets of optical flow".
     pub pass_median: bool,
@@ -195,6 +198,7 @@ impl Default for LiuParams {
             fill_passes: 1,
             fill_guide_sigma: 2.0,
             coarse_warps: 0,
+            pass_fill_iterations: 0,
             pass_median: true,
             min_confidence: 0.0,
             median_radius: 1,
@@ -205,7 +209,7 @@ impl Default for LiuParams {
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
 window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
-fill_sigma, fill_iterations, fill_method, fill_passes, fill_guide_sigma, coarse_warps, pass_median, min_confidence, median_radius, \
+fill_sigma, fill_iterations, fill_method, fill_passes, fill_guide_sigma, coarse_warps, pass_fill_iterations, pass_median, min_confidence, median_radius, \
 temporal_smoothing";
 
 pub(crate) fn parse_value<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
@@ -292,6 +296,13 @@ impl LiuParams {
                 "fill_guide_sigma",
                 self.fill_guide_sigma,
                 "must be 0 to 8",
+            ));
+        }
+        if self.pass_fill_iterations > 5 {
+            return Err(invalid(
+                "pass_fill_iterations",
+                self.pass_fill_iterations,
+                "must be 0 to 5",
             ));
         }
         if self.coarse_warps > 10 {
@@ -385,6 +396,9 @@ impl LiuParams {
             "fill_passes" => self.fill_passes = parse_value("fill_passes", value)?,
             "fill_guide_sigma" => self.fill_guide_sigma = parse_value("fill_guide_sigma", value)?,
             "coarse_warps" => self.coarse_warps = parse_value("coarse_warps", value)?,
+            "pass_fill_iterations" => {
+                self.pass_fill_iterations = parse_value("pass_fill_iterations", value)?
+            }
             "pass_median" => self.pass_median = parse_value("pass_median", value)?,
             "min_confidence" => self.min_confidence = parse_value("min_confidence", value)?,
             "median_radius" => self.median_radius = parse_value("median_radius", value)?,
@@ -777,6 +791,38 @@ pub struct Liu {
     fill: GridFill,
     dt: DtFill,
     scratch: Vec<f32>,
+    warp_buf: WarpRow,
+    times: StageTimes,
+}
+
+/// Wall time spent in each stage of [`Liu::compute_into`] since [`Liu::new`] or
+/// [`Liu::reset_stage_times`], seconds (for profiling; a few clock reads per pass).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Copying the window and building the pyramid.
+    pub pyramid: f64,
+    /// Warping the frames by the current flow.
+    pub warp: f64,
+    /// The Hermite filter bank.
+    pub hermite: f64,
+    /// The fit: equation products, window moments and the per-pixel solve.
+    pub fit: f64,
+    /// Of `fit`: the per-pixel equation products.
+    pub products: f64,
+    /// Of `fit`: the window moments.
+    pub moments: f64,
+    /// The fill-in (and its per-level preparation).
+    pub fill: f64,
+    /// The per-pass and final medians, upsampling and output.
+    pub other: f64,
+}
+
+/// Adds the time since `*t0` to `acc` and restarts `*t0`.
+#[inline]
+fn lap(acc: &mut f64, t0: &mut std::time::Instant) {
+    let now = std::time::Instant::now();
+    *acc += (now - *t0).as_secs_f64();
+    *t0 = now;
 }
 
 /// Window passes of one product image: (horizontal kernel, vertical kernel, moment image).
@@ -859,6 +905,8 @@ impl Liu {
                 params.fill_guide_sigma,
             ),
             scratch: Vec::new(),
+            warp_buf: WarpRow::default(),
+            times: StageTimes::default(),
             params,
         })
     }
@@ -884,6 +932,16 @@ impl Liu {
     /// last pass on top of the warp.
     pub fn expansion(&self) -> &Image<f32> {
         &self.expansion
+    }
+
+    /// The time spent per stage since [`Liu::new`] or [`Liu::reset_stage_times`].
+    pub fn stage_times(&self) -> StageTimes {
+        self.times
+    }
+
+    /// Zeroes the per-stage times.
+    pub fn reset_stage_times(&mut self) {
+        self.times = StageTimes::default();
     }
 
     /// Forgets the previous output (for the output stream's temporal smoothing).
@@ -933,6 +991,7 @@ impl Liu {
                 "images must not be empty",
             ));
         }
+        let mut t0 = std::time::Instant::now();
         let start = reference.saturating_sub(t / 2).min(frames.len() - t);
         let window = &frames[start..start + t];
 
@@ -972,6 +1031,7 @@ impl Liu {
             }
         }
 
+        lap(&mut self.times.pyramid, &mut t0);
         // Coarse to fine.
         let coarsest = n_levels - 1;
         for l in (finest..=coarsest).rev() {
@@ -987,12 +1047,14 @@ impl Liu {
                 std::mem::swap(&mut self.u, &mut self.u2);
                 std::mem::swap(&mut self.v, &mut self.v2);
             }
+            lap(&mut self.times.other, &mut t0);
             if self.params.fill_scale > 0.0 {
                 match self.params.fill_method {
                     FillMethod::Grid => self.fill.prepare(&self.pyr[l][t / 2]),
                     FillMethod::DomainTransform => self.dt.prepare(&self.pyr[l][t / 2]),
                 }
             }
+            lap(&mut self.times.fill, &mut t0);
             let warps = if l > finest && self.params.coarse_warps > 0 {
                 self.params.coarse_warps
             } else {
@@ -1000,8 +1062,14 @@ impl Liu {
             };
             for pass in 0..warps {
                 let zero = l == coarsest && pass == 0;
-                self.level_pass(l, zero)?;
+                let rounds = if pass + 1 < warps && self.params.pass_fill_iterations > 0 {
+                    self.params.pass_fill_iterations
+                } else {
+                    self.params.fill_iterations
+                };
+                self.level_pass(l, zero, rounds)?;
             }
+            t0 = std::time::Instant::now();
         }
 
         // Back to the input resolution.
@@ -1059,14 +1127,17 @@ impl Liu {
             self.prev.v.as_mut_slice().copy_from_slice(out.v.as_slice());
             self.has_prev = true;
         }
+        lap(&mut self.times.other, &mut t0);
         Ok(())
     }
 
-    /// One warp-derivatives-fit-update pass at pyramid level `l`.
-    fn level_pass(&mut self, l: usize, zero_flow: bool) -> Result<()> {
+    /// One warp-derivatives-fit-update pass at pyramid level `l`, with `fill_rounds`
+    /// rounds of the fill-in.
+    fn level_pass(&mut self, l: usize, zero_flow: bool, fill_rounds: usize) -> Result<()> {
         let t = self.params.frames;
         let c = (t / 2) as f32;
         let (w, h) = self.pyr[l][0].size();
+        let mut t0 = std::time::Instant::now();
         if zero_flow {
             self.bank
                 .apply_images_into(&self.pyr[l], self.mask, &mut self.deriv)?;
@@ -1078,12 +1149,14 @@ impl Liu {
                 if k == t / 2 {
                     dst.as_mut_slice().copy_from_slice(src.as_slice());
                 } else {
-                    warp_into(src, &self.u, &self.v, k as f32 - c, dst);
+                    warp_into(src, &self.u, &self.v, k as f32 - c, dst, &mut self.warp_buf);
                 }
             }
+            lap(&mut self.times.warp, &mut t0);
             self.bank
                 .apply_images_into(&self.warped, self.mask, &mut self.deriv)?;
         }
+        lap(&mut self.times.hermite, &mut t0);
         self.conf.resize(w, h);
         self.expansion.resize(w, h);
         self.u2.resize(w, h);
@@ -1099,6 +1172,7 @@ impl Liu {
             self.u.as_mut_slice()[i] = su;
             self.v.as_mut_slice()[i] = sv;
         }
+        lap(&mut self.times.fit, &mut t0);
         if self.params.fill_scale <= 0.0 {
             median3_into(&self.u, &mut self.u2, &mut self.scratch);
             median3_into(&self.v, &mut self.v2, &mut self.scratch);
@@ -1112,16 +1186,24 @@ impl Liu {
             }
         } else {
             match self.params.fill_method {
-                FillMethod::Grid => self.fill.apply(&mut self.u, &mut self.v, &self.conf),
-                FillMethod::DomainTransform => self.dt.apply(&mut self.u, &mut self.v, &self.conf),
+                FillMethod::Grid => {
+                    self.fill.rounds = fill_rounds;
+                    self.fill.apply(&mut self.u, &mut self.v, &self.conf)
+                }
+                FillMethod::DomainTransform => {
+                    self.dt.set_rounds(fill_rounds);
+                    self.dt.apply(&mut self.u, &mut self.v, &self.conf)
+                }
             }
         }
+        lap(&mut self.times.fill, &mut t0);
         if self.params.pass_median {
             median3_into(&self.u, &mut self.u2, &mut self.scratch);
             median3_into(&self.v, &mut self.v2, &mut self.scratch);
             std::mem::swap(&mut self.u, &mut self.u2);
             std::mem::swap(&mut self.v, &mut self.v2);
         }
+        lap(&mut self.times.other, &mut t0);
         Ok(())
     }
 
@@ -1129,6 +1211,7 @@ impl Liu {
     /// `u2`, `v2`.
     fn fit_fast(&mut self, w: usize, h: usize) {
         let n = w * h;
+        let mut t0 = std::time::Instant::now();
         for p in &mut self.prods {
             p.resize(w, h);
         }
@@ -1138,6 +1221,7 @@ impl Liu {
             2 => products::<2>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
             _ => products::<3>(&self.deriv, n, sigma, sigma_t, &mut self.prods),
         }
+        lap(&mut self.times.products, &mut t0);
         for m in &mut self.mom {
             m.resize(w, h);
         }
@@ -1182,6 +1266,7 @@ impl Liu {
                 );
             }
         }
+        lap(&mut self.times.moments, &mut t0);
         let tau = self.params.confidence_scale;
         let inv_rho2 = 1.0 / (self.params.residual_scale * self.params.residual_scale);
         let g = |k: usize| &self.mom[k].as_slice()[..n];
@@ -1335,9 +1420,69 @@ impl Liu {
     }
 }
 
+/// One row's bilinear sample positions: the top-left source index and the fractions.
+#[derive(Clone, Debug, Default)]
+struct WarpRow {
+    index: Vec<u32>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+}
+
+/// [`warp_reference`] in two passes per row: the sample positions of the whole row
+/// first (plain float arithmetic over contiguous arrays, which the compiler vectorizes),
+/// then the four-sample gathers and the blend. The same operations on the same values:
+/// bit-identical to the reference.
+fn warp_into(
+    src: &Image<f32>,
+    u: &Image<f32>,
+    v: &Image<f32>,
+    dt: f32,
+    dst: &mut Image<f32>,
+    buf: &mut WarpRow,
+) {
+    let (w, h) = src.size();
+    if w == 0 || h == 0 || w * h > u32::MAX as usize {
+        return warp_reference(src, u, v, dt, dst);
+    }
+    let s = src.as_slice();
+    let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
+    let (x1max, y1max) = (w.saturating_sub(2) as i32, h.saturating_sub(2) as i32);
+    // The right and lower neighbours' offsets (0 on a one-pixel side, as the
+    // reference's clamps give).
+    let (dx, dy) = (usize::from(w > 1), if h > 1 { w } else { 0 });
+    buf.index.resize(w, 0);
+    buf.fx.resize(w, 0.0);
+    buf.fy.resize(w, 0.0);
+    let (index, fxs, fys) = (&mut buf.index[..w], &mut buf.fx[..w], &mut buf.fy[..w]);
+    let wi = w as i32;
+    for y in 0..h {
+        let (ur, vr) = (&u.row(y)[..w], &v.row(y)[..w]);
+        let yf = y as f32;
+        for x in 0..w {
+            let px = (x as f32 + dt * ur[x]).clamp(0.0, xmax);
+            let py = (yf + dt * vr[x]).clamp(0.0, ymax);
+            let x0 = (px as i32).min(x1max);
+            let y0 = (py as i32).min(y1max);
+            fxs[x] = px - x0 as f32;
+            fys[x] = py - y0 as f32;
+            index[x] = (y0 * wi + x0) as u32;
+        }
+        let out = &mut dst.row_mut(y)[..w];
+        for (((o, &i), &fx), &fy) in out.iter_mut().zip(&*index).zip(&*fxs).zip(&*fys) {
+            let i = i as usize;
+            let (p00, p01) = (s[i], s[i + dx]);
+            let (p10, p11) = (s[i + dy], s[i + dy + dx]);
+            let top = p00 + fx * (p01 - p00);
+            let bottom = p10 + fx * (p11 - p10);
+            *o = top + fy * (bottom - top);
+        }
+    }
+}
+
 /// `dst` = `src` warped by `dt` times the flow (`dst(x) = src(x + dt (u, v)(x))`),
-/// bilinear with replicated borders (as [`sample_bilinear`]), row by row.
-fn warp_into(src: &Image<f32>, u: &Image<f32>, v: &Image<f32>, dt: f32, dst: &mut Image<f32>) {
+/// bilinear with replicated borders (as [`sample_bilinear`]), row by row: the reference
+/// of [`warp_into`].
+fn warp_reference(src: &Image<f32>, u: &Image<f32>, v: &Image<f32>, dt: f32, dst: &mut Image<f32>) {
     let (w, h) = src.size();
     let s = src.as_slice();
     let (xmax, ymax) = ((w - 1) as f32, (h - 1) as f32);
@@ -1433,6 +1578,8 @@ struct GridFill {
     /// Interleaved (u, v) per cell: a trilinear corner pair is four contiguous floats.
     uv: Vec<[f32; 2]>,
     uv_tmp: Vec<[f32; 2]>,
+    /// The next round's splat, made while the current round is sliced.
+    uv_next: Vec<[f32; 2]>,
     c: Vec<f32>,
     c_tmp: Vec<f32>,
     /// Per pixel: `(1 - c) / (sliced confidence)`, the same in every round.
@@ -1451,6 +1598,7 @@ impl GridFill {
             layout: GridLayout::default(),
             uv: Vec::new(),
             uv_tmp: Vec::new(),
+            uv_next: Vec::new(),
             c: Vec::new(),
             c_tmp: Vec::new(),
             inv: Vec::new(),
@@ -1509,13 +1657,113 @@ impl GridFill {
         let cells = self.layout.gw * self.layout.gh * self.layout.gz;
         self.uv.resize(cells, [0.0; 2]);
         self.uv_tmp.resize(cells, [0.0; 2]);
+        self.uv_next.resize(cells, [0.0; 2]);
         self.c.resize(cells, 0.0);
         self.c_tmp.resize(cells, 0.0);
     }
 
     /// Blends `u`, `v` (the size of the prepared guide) with their confidence-weighted,
-    /// edge-aware neighbourhood average, `rounds` times.
+    /// edge-aware neighbourhood average, `rounds` times: [`GridFill::apply_reference`]
+    /// with each round's slice and the next round's splat in one sweep over the pixels
+    /// (the footprint computed once for both; the same sums in the same order, so
+    /// bit-identical to the reference).
     fn apply(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
+        let (w, h) = u.size();
+        let n = w * h;
+        if self.layout.base.len() != n || self.rounds == 0 {
+            return;
+        }
+        let cs = &conf.as_slice()[..n];
+        let (gw, gh, gz) = (self.layout.gw, self.layout.gh, self.layout.gz);
+        // Round 0's splat, of the flow and of the confidence.
+        self.uv.fill([0.0; 2]);
+        self.c.fill(0.0);
+        {
+            let (guv, gc) = (&mut self.uv, &mut self.c);
+            let (us, vs) = (&u.as_slice()[..n], &v.as_slice()[..n]);
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let k = cs[i];
+                    let (ku, kv) = (k * us[i], k * vs[i]);
+                    for (j, w0, w1) in corners(&self.layout, x, y, i) {
+                        let p = &mut guv[j..j + 2];
+                        p[0][0] += w0 * ku;
+                        p[0][1] += w0 * kv;
+                        p[1][0] += w1 * ku;
+                        p[1][1] += w1 * kv;
+                        gc[j] += w0 * k;
+                        gc[j + 1] += w1 * k;
+                    }
+                }
+            }
+        }
+        blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
+        std::mem::swap(&mut self.c, &mut self.c_tmp);
+        self.inv.resize(n, 0.0);
+        for round in 0..self.rounds {
+            let (first, last) = (round == 0, round + 1 == self.rounds);
+            blur_grid(
+                self.uv.as_flattened_mut(),
+                self.uv_tmp.as_flattened_mut(),
+                2,
+                [gw, gh, gz],
+            );
+            std::mem::swap(&mut self.uv, &mut self.uv_tmp);
+            if !last {
+                self.uv_next.fill([0.0; 2]);
+            }
+            let (guv, gc, next) = (&self.uv, &self.c, &mut self.uv_next);
+            let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
+            let inv = &mut self.inv[..n];
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let k = cs[i];
+                    let c = corners(&self.layout, x, y, i);
+                    let mut acc = [0.0f32; 2];
+                    if first {
+                        let mut den = 0.0f32;
+                        for &(j, w0, w1) in &c {
+                            let (p, q) = (guv[j], guv[j + 1]);
+                            acc[0] += w0 * p[0] + w1 * q[0];
+                            acc[1] += w0 * p[1] + w1 * q[1];
+                            den += w0 * gc[j] + w1 * gc[j + 1];
+                        }
+                        inv[i] = (1.0 - k) / (den + 1e-6);
+                    } else {
+                        for &(j, w0, w1) in &c {
+                            let (p, q) = (guv[j], guv[j + 1]);
+                            acc[0] += w0 * p[0] + w1 * q[0];
+                            acc[1] += w0 * p[1] + w1 * q[1];
+                        }
+                    }
+                    let g = inv[i];
+                    let nu = k * us[i] + g * (acc[0] + 1e-6 * us[i]);
+                    let nv = k * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
+                    us[i] = nu;
+                    vs[i] = nv;
+                    if !last {
+                        let (ku, kv) = (k * nu, k * nv);
+                        for &(j, w0, w1) in &c {
+                            let p = &mut next[j..j + 2];
+                            p[0][0] += w0 * ku;
+                            p[0][1] += w0 * kv;
+                            p[1][0] += w1 * ku;
+                            p[1][1] += w1 * kv;
+                        }
+                    }
+                }
+            }
+            if !last {
+                std::mem::swap(&mut self.uv, &mut self.uv_next);
+            }
+        }
+    }
+
+    /// [`GridFill::apply`] round by round: splat, blur, slice (the reference).
+    #[cfg_attr(not(test), allow(dead_code))]
+    fn apply_reference(&mut self, u: &mut Image<f32>, v: &mut Image<f32>, conf: &Image<f32>) {
         let (w, h) = u.size();
         let n = w * h;
         if self.layout.base.len() != n {
@@ -1776,6 +2024,41 @@ mod tests {
                         "order {order}: {p} vs {q}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn fused_grid_fill_matches_the_reference() {
+        let mut rng = crate::synthetic::SplitMix64::new(6);
+        for (w, h, rounds) in [(1, 1, 3), (9, 4, 1), (23, 17, 2), (40, 31, 3)] {
+            let guide = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 255.0) as f32);
+            let conf = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 1.0) as f32);
+            let u = Image::from_fn(w, h, |_, _| rng.uniform(-3.0, 3.0) as f32);
+            let v = Image::from_fn(w, h, |_, _| rng.uniform(-3.0, 3.0) as f32);
+            let mut fill = GridFill::new(4.0, 10.0, rounds);
+            fill.prepare(&guide);
+            let (mut u1, mut v1, mut u2, mut v2) = (u.clone(), v.clone(), u, v);
+            fill.apply(&mut u1, &mut v1, &conf);
+            fill.apply_reference(&mut u2, &mut v2, &conf);
+            assert_eq!((u1, v1), (u2, v2), "{w}x{h}, {rounds} rounds");
+        }
+    }
+
+    #[test]
+    fn fast_warp_matches_the_reference() {
+        let mut rng = crate::synthetic::SplitMix64::new(5);
+        let mut buf = WarpRow::default();
+        for (w, h) in [(1, 1), (1, 4), (5, 1), (2, 2), (7, 5), (33, 17)] {
+            let src = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 255.0) as f32);
+            // Flows that reach past every border.
+            let u = Image::from_fn(w, h, |_, _| rng.uniform(-6.0, 6.0) as f32);
+            let v = Image::from_fn(w, h, |_, _| rng.uniform(-6.0, 6.0) as f32);
+            for dt in [-2.0, -1.0, 0.5, 2.0] {
+                let (mut a, mut b) = (Image::filled(w, h, 0.0f32), Image::filled(w, h, 0.0f32));
+                warp_reference(&src, &u, &v, dt, &mut a);
+                warp_into(&src, &u, &v, dt, &mut b, &mut buf);
+                assert_eq!(a, b, "{w}x{h}, dt {dt}");
             }
         }
     }

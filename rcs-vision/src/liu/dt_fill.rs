@@ -168,6 +168,11 @@ impl DtFill {
         self.rounds_with(u, v, conf, Self::filter_fast);
     }
 
+    /// Sets the number of blends [`DtFill::apply`] makes.
+    pub(crate) fn set_rounds(&mut self, rounds: usize) {
+        self.rounds = rounds;
+    }
+
     /// [`DtFill::apply`] with the plain per-pixel recursions (the reference).
     #[cfg_attr(not(test), allow(dead_code))]
     pub(crate) fn apply_reference(
