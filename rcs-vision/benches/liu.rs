@@ -66,6 +66,18 @@ fn cpu_report() {
             (316, 252),
             40,
         ),
+        (
+            "liu 64x64 5 frames, fast",
+            LiuParams::fast(),
+            (64, 64),
+            1000,
+        ),
+        (
+            "liu 316x252 5 frames, fast",
+            LiuParams::fast(),
+            (316, 252),
+            40,
+        ),
     ] {
         // LIU_BENCH_ONLY=text: only the settings whose label contains it.
         if !label.contains(std::env::var("LIU_BENCH_ONLY").unwrap_or_default().as_str()) {

@@ -244,6 +244,40 @@ pub(crate) fn check_positive(name: &'static str, v: f32) -> Result<()> {
 }
 
 impl LiuParams {
+    /// The names [`LiuParams::preset`] knows.
+    pub const PRESETS: [&'static str; 2] = ["default", "fast"];
+
+    /// A named parameter set: `default` is [`Default`], `fast` is [`LiuParams::fast`].
+    ///
+    /// # Errors
+    /// [`VisionError::InvalidParameter`] naming `preset` for an unknown name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name.trim() {
+            "default" => Ok(Self::default()),
+            "fast" => Ok(Self::fast()),
+            _ => Err(invalid(
+                "preset",
+                name,
+                "unknown Liu preset (default or fast)",
+            )),
+        }
+    }
+
+    /// Fewer passes for about half the CPU time of [`Default`]: three warps at the finest
+    /// level and two at the coarser ones, the passes before the last of each level with
+    /// one fill-in round. Measured (sixth session): RubberWhale 5.28 degrees against the
+    /// defaults' 4.99 (over the 5.0 target), Barron trees 0.70 against 0.66, the held-out
+    /// synthetic sequences 0.53 against 0.57 (better); 2.3x faster at 64x64 and 2.1x at
+    /// 316x252 (thread CPU, same run).
+    pub fn fast() -> Self {
+        Self {
+            warps: 3,
+            coarse_warps: 2,
+            pass_fill_iterations: 1,
+            ..Self::default()
+        }
+    }
+
     /// Checks every parameter.
     ///
     /// # Errors
@@ -2201,6 +2235,14 @@ mod tests {
         assert!(p.validate().is_err());
         let p: LiuParams = serde_json_like();
         assert_eq!(p, LiuParams::default());
+        for name in LiuParams::PRESETS {
+            assert!(
+                LiuParams::preset(name).unwrap().validate().is_ok(),
+                "{name}"
+            );
+        }
+        assert_eq!(LiuParams::preset("fast").unwrap(), LiuParams::fast());
+        assert!(LiuParams::preset("quick").is_err());
     }
 
     fn serde_json_like() -> LiuParams {

@@ -5,7 +5,7 @@
 //!
 //! `LIU_SET=k=v,k=v cargo test --release -p rcs-vision --test liu_heldout -- --ignored
 //! --nocapture` (the data-dependent rows are left out with a message when the data are
-//! absent).
+//! absent); `LIU_PRESET=fast` starts from a named preset.
 
 mod liu_common;
 

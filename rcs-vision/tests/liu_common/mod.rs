@@ -100,7 +100,11 @@ pub fn interior_aae(est: &Flow, truth: &Flow, margin: usize) -> f64 {
 
 /// Parameters from the defaults and `LIU_SET=k=v,k=v`.
 pub fn params_from_env() -> anyhow::Result<rcs_vision::liu::LiuParams> {
-    let mut params = rcs_vision::liu::LiuParams::default();
+    // LIU_PRESET=name starts from a named preset (LIU_SET applies on top).
+    let mut params = match std::env::var("LIU_PRESET") {
+        Ok(name) => rcs_vision::liu::LiuParams::preset(&name)?,
+        Err(_) => rcs_vision::liu::LiuParams::default(),
+    };
     if let Ok(extra) = std::env::var("LIU_SET") {
         for kv in extra.split(',').filter(|s| !s.is_empty()) {
             let (k, v) = kv
