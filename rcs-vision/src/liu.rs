@@ -50,7 +50,7 @@
 //! fill-in (`fill_method = domain_transform`: about 40% less CPU at 316x252 and 35% at
 //! 64x64, but RubberWhale 5.15 degrees at best, with `fill_scale = 8`, `fill_sigma = 5`,
 //! against the grid's 4.99), and fewer passes at the coarse level (`coarse_warps`).
-//! [`LiuParams::fast`] (preset `fast`) takes about half the CPU time for RubberWhale 5.28
+//! [`LiuParams::fast`] (preset `fast`) takes about half the CPU time for RubberWhale 5.29
 //! degrees. [`Liu::stage_times`] reports the wall time of every stage: with the defaults
 //! the fill-in takes about half, the fit (products, window moments, solve) a fifth and
 //! the warps a sixth.
@@ -196,7 +196,7 @@ impl Default for LiuParams {
             confidence_scale: 0.3,
             residual_scale: 0.1,
             fill_scale: 4.0,
-            fill_sigma: 10.0,
+            fill_sigma: 12.0,
             fill_iterations: 3,
             fill_method: FillMethod::Grid,
             fill_passes: 1,
@@ -269,9 +269,9 @@ impl LiuParams {
 
     /// Fewer passes for about half the CPU time of [`Default`]: three warps at the finest
     /// level and two at the coarser ones, the passes before the last of each level with
-    /// one fill-in round. Measured (sixth session): RubberWhale 5.28 degrees against the
-    /// defaults' 4.99 (over the 5.0 target), Barron trees 0.70 against 0.66, the held-out
-    /// synthetic sequences 0.53 against 0.57 (better); 2.3x faster at 64x64 and 2.1x at
+    /// one fill-in round. Measured (sixth session): RubberWhale 5.29 degrees against the
+    /// defaults' 4.99 (over the 5.0 target), Barron trees 0.69 against 0.65, the held-out
+    /// synthetic sequences 0.53 against 0.57 (better); 2.1x faster at 64x64 and 2.0x at
     /// 316x252 (thread CPU, same run).
     pub fn fast() -> Self {
         Self {
