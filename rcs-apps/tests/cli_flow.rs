@@ -191,3 +191,29 @@ fn bad_parameters_are_named() {
     let out = rcs(&["flow", "--method", "nosuch", &frames[0], &frames[1]]);
     assert_clean_failure(&out, "nosuch");
 }
+
+#[test]
+fn liu_starts_from_a_named_preset() {
+    let d = dir("preset");
+    let (frames, gt) = sequence(&d, 5, 32, 32);
+    let mut args = vec![
+        "flow", "--method", "liu", "--preset", "fast", "--gt", &gt, "--json",
+    ];
+    args.extend(frames.iter().map(String::as_str));
+    args.extend(["--reference", "2"]);
+    let out = rcs(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["preset"], "fast");
+    assert!(v["aae_deg"].as_f64().unwrap() < 5.0, "{v}");
+    let out = rcs(&[
+        "flow", "--method", "liu", "--preset", "shiny", &frames[0], &frames[1],
+    ]);
+    assert_clean_failure(&out, "shiny");
+    let out = rcs(&["flow", "--preset", "fast", &frames[0], &frames[1]]);
+    assert_clean_failure(&out, "no presets");
+}

@@ -43,7 +43,8 @@ itself.
 Method parameters are set with --set KEY=VALUE (repeatable). Camus: patch_size (7),
 search_radius (1), temporal_depth (10), subsample (1), max_mean_abs_diff (24),
 min_confidence (0.05). With subsample s > 1 the flow is computed on s-times smaller frames
-and enlarged (nearest pixel) to the frame size.";
+and enlarged (nearest pixel) to the frame size. Liu: --preset fast starts from about half
+the CPU time of the defaults, at some accuracy (see rcs_vision::liu::LiuParams::fast).";
 
 /// Flow methods.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -84,6 +85,9 @@ pub struct Args {
     /// A method parameter, KEY=VALUE (repeatable), e.g. --set temporal_depth=4.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// A named parameter set to start from, before `--set` (liu: default or fast).
+    #[arg(long, value_name = "NAME")]
+    pub preset: Option<String>,
     /// The frames: image files (or folders of them) in time order, or `--mcap FILE
     /// --topic T`.
     #[command(flatten)]
@@ -120,9 +124,11 @@ fn parse_sets(sets: &[String]) -> Result<Vec<(String, String)>> {
 }
 
 /// The flow of frame `reference` (forward convention) by `method`, with the method's
-/// parameters set from `sets`. `names` name the frames in errors.
+/// parameters from `preset` (None: the defaults), then set from `sets`. `names` name the
+/// frames in errors.
 pub fn compute_flow(
     method: Method,
+    preset: Option<&str>,
     sets: &[(String, String)],
     frames: &[Image<u8>],
     names: &[PathBuf],
@@ -138,10 +144,22 @@ pub fn compute_flow(
                 .map_or(String::new(), |p| p.display().to_string())
         );
     }
+    if let Some(p) = preset
+        && method != Method::Liu
+        && p != "default"
+    {
+        bail!(
+            "--preset {p}: {} has no presets (only liu does)",
+            method.name()
+        );
+    }
     match method {
         Method::Camus => camus_flow(sets, frames, names, reference),
         Method::Liu => {
-            let mut params = LiuParams::default();
+            let mut params = match preset {
+                Some(p) => LiuParams::preset(p).context("--preset")?,
+                None => LiuParams::default(),
+            };
             apply_sets(sets, |k, v| params.set(k, v))?;
             let t = params.frames;
             let (start, end) = centred_window(t, reference, frames.len(), names, "liu")?;
@@ -325,7 +343,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let mut flow = Flow::new(0, 0);
     for _ in 0..args.repeat {
         let t0 = Instant::now();
-        flow = compute_flow(args.method, &sets, &frames, &names, reference)?;
+        flow = compute_flow(
+            args.method,
+            args.preset.as_deref(),
+            &sets,
+            &frames,
+            &names,
+            reference,
+        )?;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     let ms = median(times);
@@ -346,6 +371,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             "height": size.1,
             "reference": reference,
             "ms_per_frame": ms,
+            "preset": args.preset.as_deref().unwrap_or("default"),
         });
         if let Some(e) = &errors {
             obj["aae_deg"] = e.aae_deg.into();
