@@ -434,12 +434,39 @@ impl Bands {
         x0: usize,
         sw: usize,
     ) {
+        // SAFETY: as this function's.
+        unsafe {
+            if i == 1 - g.patch as isize {
+                self.pass::<SIDE, N, true, true>(g, ages, i, x0, sw);
+            } else if i < 0 {
+                self.pass::<SIDE, N, false, true>(g, ages, i, x0, sw);
+            } else {
+                self.pass::<SIDE, N, false, false>(g, ages, i, x0, sw);
+            }
+        }
+    }
+
+    /// [`Bands::row`] for one kind of row: `FIRST` (the first start-up row: the column
+    /// sums are set, not updated), `WARM` (a start-up row: column sums only).
+    ///
+    /// # Safety
+    /// The CPU must support SSE4.1; only called from functions enabling it.
+    #[inline(always)]
+    unsafe fn pass<const SIDE: usize, const N: usize, const FIRST: bool, const WARM: bool>(
+        &mut self,
+        g: &Geometry,
+        ages: &[usize; MAX_TEMPORAL_DEPTH + 1],
+        i: isize,
+        x0: usize,
+        sw: usize,
+    ) {
         let (pw, r, p, depth) = (self.pw, g.r, g.patch, g.depth);
         let cols = sw + p - 1;
         let kstride = cols * N * L;
         // Every pointer formed below is inside these bounds.
         assert!(N == g.offsets && N == SIDE * SIDE && SIDE == 2 * r + 1);
         assert!(i >= 1 - p as isize && i < self.b as isize);
+        assert!(FIRST == (i == 1 - p as isize) && WARM == (i < 0));
         assert!(self.win.len() >= sw * (N + 2) * L);
         assert!(self.v.len() >= depth * kstride);
         // Pair rows `qc - r ..= qc + r`, columns `x0 ..= x0 + cols - 1 + 2r`.
@@ -450,12 +477,10 @@ impl Bands {
             assert!(self.doubles[slot].len() >= self.drows * pw * PL);
         }
         // The start-up rows read double rows `qc - r ..= qc + r` too.
-        assert!(i >= 0 || (qc + r < self.drows && (i + p as isize) % 2 == 1));
-        let frames = if i < 0 { &self.doubles } else { &self.pairs };
-        let first = i == 1 - p as isize;
+        assert!(!WARM || (qc + r < self.drows && (i + p as isize) % 2 == 1));
+        let frames = if WARM { &self.doubles } else { &self.pairs };
         // Start-up rows come in twos (band rows `i` and `i + 1`, both entering).
-        let warm = i < 0;
-        let leave: i8 = if warm {
+        let leave: i8 = if WARM {
             1
         } else if i == 0 {
             0
@@ -470,9 +495,7 @@ impl Bands {
             let mult = _mm_setr_epi8(
                 1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave, 1, leave,
             );
-            let ones = _mm_set1_epi16(-1);
             let ld = |q: *const u16| _mm_loadu_si128(q.cast());
-            let ld8 = |q: *const u8| _mm_loadu_si128(q.cast());
             let st = |q: *mut u16, v: __m128i| _mm_storeu_si128(q.cast(), v);
             let cur = frames[ages[0]].as_ptr().add(at(qc, x0 + r));
             let win = self.win.as_mut_ptr();
@@ -483,49 +506,48 @@ impl Bands {
                 let prow: [*const u8; SIDE] =
                     std::array::from_fn(|dyi| prev.add(at(qc + r - dyi, x0 + 2 * r)));
                 let vk = self.v.as_mut_ptr().add((k - 1) * kstride);
-                // The new column sums of window column `c`.
-                let column = |c: usize| -> [__m128i; N] {
-                    let a = ld8(cur.add(c * PL));
-                    let q = vk.add(c * N * L);
-                    std::array::from_fn(|m| {
-                        let (dyi, dxi) = (m / SIDE, m % SIDE);
-                        let b = ld8(prow[dyi].add(c * PL).sub(dxi * PL));
-                        let ad = _mm_sub_epi8(_mm_max_epu8(a, b), _mm_min_epu8(a, b));
+                // The new column sum of map `m` at window column `c`, stored.
+                macro_rules! column {
+                    ($a:expr, $c:expr, $m:expr) => {{
+                        let (c, m) = ($c, $m);
+                        let b =
+                            _mm_loadu_si128(prow[m / SIDE].add(c * PL).sub((m % SIDE) * PL).cast());
+                        let ad = _mm_sub_epi8(_mm_max_epu8($a, b), _mm_min_epu8($a, b));
                         let d = _mm_maddubs_epi16(ad, mult);
-                        let vn = if first {
-                            d
-                        } else {
-                            _mm_add_epi16(ld(q.add(m * L)), d)
-                        };
-                        st(q.add(m * L), vn);
+                        let q = vk.add((c * N + m) * L);
+                        let vn = if FIRST { d } else { _mm_add_epi16(ld(q), d) };
+                        st(q, vn);
                         vn
-                    })
-                };
-                if warm {
+                    }};
+                }
+                let load_cur = |c: usize| _mm_loadu_si128(cur.add(c * PL).cast());
+                if WARM {
                     for c in 0..cols {
-                        column(c);
+                        let a = load_cur(c);
+                        for m in 0..N {
+                            column!(a, c, m);
+                        }
                     }
                     continue;
                 }
-                let mut hs = column(0);
-                for c in 1..p - 1 {
-                    let vn = column(c);
-                    for m in 0..N {
-                        hs[m] = _mm_add_epi16(hs[m], vn[m]);
+                let mut hs = [_mm_setzero_si128(); N];
+                // The first `p` window columns only add.
+                for c in 0..p {
+                    let a = load_cur(c);
+                    for (m, h) in hs.iter_mut().enumerate() {
+                        *h = _mm_add_epi16(*h, column!(a, c, m));
                     }
                 }
                 let kv = _mm_set1_epi16(k as i16);
                 for j in 0..sw {
-                    let c = j + p - 1;
-                    let vn = column(c);
-                    if j == 0 {
-                        for m in 0..N {
-                            hs[m] = _mm_add_epi16(hs[m], vn[m]);
-                        }
-                    } else {
-                        let q = vk.add((j - 1) * N * L);
-                        for m in 0..N {
-                            hs[m] = _mm_sub_epi16(_mm_add_epi16(hs[m], vn[m]), ld(q.add(m * L)));
+                    if j > 0 {
+                        // Column `j + p - 1` enters, column `j - 1` leaves.
+                        let c = j + p - 1;
+                        let a = load_cur(c);
+                        let old = vk.add((j - 1) * N * L);
+                        for (m, h) in hs.iter_mut().enumerate() {
+                            let vn = column!(a, c, m);
+                            *h = _mm_sub_epi16(_mm_add_epi16(*h, vn), ld(old.add(m * L)));
                         }
                     }
                     let mut mk = hs[0];
@@ -545,9 +567,10 @@ impl Bands {
                         let b = ld(best);
                         let nb = _mm_min_epu16(mk, b);
                         // Lanes where this delay is strictly better.
-                        let improved = _mm_xor_si128(_mm_cmpeq_epi16(nb, b), ones);
+                        let same = _mm_cmpeq_epi16(nb, b);
                         // Most columns keep their winner at the later delays.
-                        if _mm_movemask_epi8(improved) != 0 {
+                        if _mm_movemask_epi8(same) != 0xffff {
+                            let improved = _mm_xor_si128(same, _mm_set1_epi16(-1));
                             st(best, nb);
                             st(delay, _mm_blendv_epi8(ld(delay), kv, improved));
                             for (m, &h) in hs.iter().enumerate() {
