@@ -621,18 +621,25 @@ impl Bands {
                     }
                     a
                 });
-                for half in 0..2 {
+                let zi = _mm_setzero_si128();
+                // The grid sums of the 8 lanes, as u32 in two halves.
+                let (mut sum_lo, mut sum_hi) = (zi, zi);
+                for &v in &g {
+                    sum_lo = _mm_add_epi32(sum_lo, _mm_unpacklo_epi16(v, zi));
+                    sum_hi = _mm_add_epi32(sum_hi, _mm_unpackhi_epi16(v, zi));
+                }
+                let mut oks = [_mm_setzero_ps(); 2];
+                for (half, ok_out) in oks.iter_mut().enumerate() {
                     // u16 lanes `4 half ..` as exact f32.
                     let f = |v: __m128i| {
-                        let v = if half == 0 { v } else { _mm_srli_si128::<8>(v) };
-                        _mm_cvtepi32_ps(_mm_cvtepu16_epi32(v))
+                        let v = if half == 0 {
+                            _mm_unpacklo_epi16(v, zi)
+                        } else {
+                            _mm_unpackhi_epi16(v, zi)
+                        };
+                        _mm_cvtepi32_ps(v)
                     };
-                    let mut sum = _mm_setzero_si128();
-                    for &v in &g {
-                        let v = if half == 0 { v } else { _mm_srli_si128::<8>(v) };
-                        sum = _mm_add_epi32(sum, _mm_cvtepu16_epi32(v));
-                    }
-                    let s = _mm_cvtepi32_ps(sum);
+                    let s = _mm_cvtepi32_ps(if half == 0 { sum_lo } else { sum_hi });
                     let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
                     let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
                     let (mx, my) = (minimum_sse(&fxf), minimum_sse(&fyf));
@@ -650,11 +657,12 @@ impl Bands {
                     _mm_storeu_ps(self.u.as_mut_ptr().add(o), _mm_and_ps(u, ok));
                     _mm_storeu_ps(self.vv.as_mut_ptr().add(o), _mm_and_ps(v, ok));
                     _mm_storeu_ps(self.conf.as_mut_ptr().add(o), cf);
-                    let bits = _mm_movemask_ps(ok);
-                    for l in 0..4 {
-                        self.valid[o + l] = ((bits >> l) & 1) as u8;
-                    }
+                    *ok_out = ok;
                 }
+                // The 8 masks (all ones or zero) as bytes 1 or 0.
+                let okw = _mm_packs_epi32(_mm_castps_si128(oks[0]), _mm_castps_si128(oks[1]));
+                let okb = _mm_and_si128(_mm_packs_epi16(okw, okw), _mm_set1_epi8(1));
+                _mm_storel_epi64(self.valid.as_mut_ptr().add(x * L).cast(), okb);
             }
         }
     }
