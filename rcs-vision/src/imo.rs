@@ -30,7 +30,10 @@
 //!    touch in the image but move apart stay apart), merges agreeing components whose
 //!    boxes come within `merge_gap`, or that lie one behind the other along their
 //!    motion within `merge_gap_motion` (the leading and trailing edges of a vehicle
-//!    with a plain body), and reports those large enough and seen for `min_age`
+//!    with a plain body), splits a component in two along the column or row where
+//!    the least-squares translations of its two sides' normal flow differ most
+//!    (`split_motion_px`, `split_f`: vehicles that touch or follow one another at
+//!    different speeds), and reports those large enough and seen for `min_age`
 //!    frames ([`ImoDetections`]).
 //!
 //! Detection is qualitative: a vehicle driving straight along its line of sight at the
@@ -217,6 +220,16 @@ pub struct ImoParams {
     /// a vehicle's evidence leaves on the ground behind it, which joins vehicles that
     /// follow one another.
     pub ground_decay: f32,
+    /// Splits a reported component in two along a column or a row where the two
+    /// sides' image motions differ by at least this, pixels per frame at the working
+    /// level (0: off). Each side's motion is the least-squares translation of its
+    /// pixels' normal flow after the camera's motion is removed; the split must also
+    /// cut the squared error enough (`split_f`) and leave both sides `min_area`
+    /// pixels. Separates vehicles that touch in the image and move differently.
+    pub split_motion_px: f32,
+    /// The F statistic the best split must reach: the drop in squared error per
+    /// added parameter against the error per remaining degree of freedom.
+    pub split_f: f32,
 }
 
 impl Default for ImoParams {
@@ -245,6 +258,8 @@ impl Default for ImoParams {
             split_cos: 0.0,
             merge_gap_motion: 16,
             ground_decay: 0.0,
+            split_motion_px: 0.3,
+            split_f: 100.0,
         }
     }
 }
@@ -362,6 +377,16 @@ impl ImoParams {
                 "must be in 0..=1",
             );
         }
+        if !(self.split_motion_px.is_finite() && self.split_motion_px >= 0.0) {
+            return bad(
+                "split_motion_px",
+                self.split_motion_px.to_string(),
+                "must be >= 0",
+            );
+        }
+        if !(self.split_f.is_finite() && self.split_f >= 0.0) {
+            return bad("split_f", self.split_f.to_string(), "must be >= 0");
+        }
         if self.min_area == 0 {
             return bad("min_area", "0".into(), "must be at least 1");
         }
@@ -400,6 +425,8 @@ impl ImoParams {
             "split_cos" => self.split_cos = num("split_cos", value)?,
             "merge_gap_motion" => self.merge_gap_motion = num("merge_gap_motion", value)?,
             "ground_decay" => self.ground_decay = num("ground_decay", value)?,
+            "split_motion_px" => self.split_motion_px = num("split_motion_px", value)?,
+            "split_f" => self.split_f = num("split_f", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -791,9 +818,91 @@ struct Comp {
     vx: f32,
     vy: f32,
     tight: PixelBox,
+    /// Set when the component was split by motion: its pixels belong to the parts.
+    split: Option<MotionSplit>,
+    /// Motion splits above this component.
+    depth: u8,
+}
+
+/// A component split in two by motion ([`ImoParams::split_motion_px`]).
+#[derive(Clone, Copy, Debug)]
+struct MotionSplit {
+    /// Along a column (true: `x < at` goes left) or a row (`y < at`).
+    by_column: bool,
+    at: usize,
+    /// The parts' component indices.
+    left: u32,
+    right: u32,
+}
+
+/// A component with an empty box, ready to take pixels.
+fn empty_comp(depth: u8) -> Comp {
+    Comp {
+        bbox: PixelBox {
+            x0: usize::MAX,
+            y0: usize::MAX,
+            x1: 0,
+            y1: 0,
+        },
+        depth,
+        ..Comp::default()
+    }
+}
+
+/// The leaf component holding pixel `(x, y)` of group `g` (through the motion splits).
+#[inline]
+fn resolve_split(comps: &[Comp], mut g: usize, x: usize, y: usize) -> usize {
+    while let Some(s) = comps[g].split {
+        let v = if s.by_column { x } else { y };
+        g = if v < s.at { s.left } else { s.right } as usize;
+    }
+    g
+}
+
+/// Sums of one column's or row's normal-flow constraints for the motion split: the
+/// normal equations of a translation (`axx, axy, ayy, bx, by`), the squared speed,
+/// the constraints, the flagged pixels, those at or above the high threshold, and the
+/// constraints' summed columns and rows.
+type SplitSums = [f64; 11];
+
+/// The squared error left by the least-squares translation of `a`'s constraints and
+/// that translation; `None` when they do not fix one.
+fn translation_fit(a: &SplitSums) -> Option<(f64, (f64, f64))> {
+    // Both directions constrained: the smaller eigenvalue of the normal matrix at
+    // least a tenth of the constraints (no aperture problem).
+    let det = a[0] * a[2] - a[1] * a[1];
+    let (tr, n) = (a[0] + a[2], a[6]);
+    let lmin = 0.5 * (tr - (tr * tr - 4.0 * det).max(0.0).sqrt());
+    if lmin.is_nan() || lmin < 0.1 * n || n < 16.0 {
+        return None;
+    }
+    let dx = (a[2] * a[3] - a[1] * a[4]) / det;
+    let dy = (a[0] * a[4] - a[1] * a[3]) / det;
+    Some(((a[5] - dx * a[3] - dy * a[4]).max(0.0), (dx, dy)))
 }
 
 impl Comp {
+    /// Adds one pixel at or above the low threshold.
+    #[inline]
+    fn add_pixel(&mut self, x: usize, y: usize, ev: f32, res: f32, hi: f32, v: (f32, f32)) {
+        self.bbox.x0 = self.bbox.x0.min(x);
+        self.bbox.y0 = self.bbox.y0.min(y);
+        self.bbox.x1 = self.bbox.x1.max(x);
+        self.bbox.y1 = self.bbox.y1.max(y);
+        self.area += 1;
+        self.evidence += ev;
+        self.sx += x as f64;
+        self.sy += y as f64;
+        if !res.is_nan() {
+            self.residual += res;
+            self.residual_n += 1;
+        }
+        self.strong |= ev >= hi;
+        self.peak = self.peak.max(ev);
+        self.vx += v.0;
+        self.vy += v.1;
+    }
+
     fn absorb(&mut self, o: &Self) {
         self.bbox = self.bbox.union(&o.bbox);
         self.area += o.area;
@@ -869,11 +978,19 @@ pub struct ImoDetector {
     comps: Vec<Comp>,
     groups: Vec<u32>,
     reported: Vec<bool>,
+    split_cols: Vec<SplitSums>,
+    split_rows: Vec<SplitSums>,
+    /// The rows holding labelled pixels in the last frame (working level).
+    label_rows: std::ops::Range<usize>,
     samples: Vec<Sample>,
     scratch: FitScratch,
     prev_objects: Vec<ImoObject>,
     prev_ground: PlanarFlow,
     prev_far: PlanarFlow,
+    /// The last frame's ground flow (after the similarity) and `(cx, cy, half)` of its
+    /// normalised coordinates, for the motion split.
+    last_ground: PlanarFlow,
+    frame_geometry: (f64, f64, f64),
     have_prev_fit: bool,
 }
 
@@ -919,11 +1036,16 @@ impl ImoDetector {
             comps: Vec::new(),
             groups: Vec::new(),
             reported: Vec::new(),
+            split_cols: Vec::new(),
+            split_rows: Vec::new(),
+            label_rows: 0..0,
             samples: Vec::new(),
             scratch: FitScratch::default(),
             prev_objects: Vec::with_capacity(MAX_OBJECTS),
             prev_ground: PlanarFlow::default(),
             prev_far: PlanarFlow::default(),
+            last_ground: PlanarFlow::default(),
+            frame_geometry: (0.0, 0.0, 1.0),
             have_prev_fit: false,
         })
     }
@@ -1012,7 +1134,9 @@ impl ImoDetector {
             self.scratch.hist.resize(MEDIAN_BINS, 0);
             self.row_cost.reserve(lh);
             self.col_acc.reserve(lw);
-            let n_labels = lw * lh / 2 + 2;
+            self.split_cols.reserve(lw);
+            self.split_rows.reserve(lh);
+            let n_labels = lw * lh / 2 + 2 + 4 * MAX_OBJECTS;
             self.parent.reserve(n_labels);
             self.remap.reserve(n_labels);
             self.comps.reserve(n_labels);
@@ -1154,6 +1278,8 @@ impl ImoDetector {
         }
         let mut total = model;
         total.add(&delta);
+        self.last_ground = total;
+        self.frame_geometry = (cxc, cyc, half);
         let scale = (1usize << level) as f64;
         out.foe = total.zero(3.0).map(|(xn, yn)| {
             (
@@ -1283,12 +1409,20 @@ impl ImoDetector {
         for y in 0..lh {
             let (lr, ev) = (self.labels.row(y), self.evidence.row(y));
             let fr = self.flags.row_mut(y);
+            if !self.label_rows.contains(&y) {
+                fr.fill(0);
+                continue;
+            }
             for x in 0..lw {
                 let l = lr[x];
                 fr[x] = if l != 0
                     && ev[x] >= p.evidence_low
-                    && self.reported[self.groups[self.remap[l as usize] as usize] as usize]
-                {
+                    && self.reported[resolve_split(
+                        &self.comps,
+                        self.groups[self.remap[l as usize] as usize] as usize,
+                        x,
+                        y,
+                    )] {
                     255
                 } else {
                     0
@@ -1306,6 +1440,22 @@ impl ImoDetector {
             }
             let fr = self.flags.row(ly);
             let mrow = out.mask.row_mut(y);
+            if !self.label_rows.contains(&ly) {
+                mrow.fill(0);
+                continue;
+            }
+            if level == 1 {
+                // Each flag twice (the usual level), then the odd last column.
+                let mut pairs = mrow.chunks_exact_mut(2);
+                for (run, &f) in (&mut pairs).zip(fr) {
+                    run[0] = f;
+                    run[1] = f;
+                }
+                if let Some(last) = pairs.into_remainder().first_mut() {
+                    *last = fr[((w - 1) >> 1).min(lw - 1)];
+                }
+                continue;
+            }
             for (i, run) in mrow.chunks_mut(1 << level).enumerate() {
                 run.fill(fr[i.min(lw - 1)]);
             }
@@ -1330,6 +1480,7 @@ impl ImoDetector {
         let reach = 2 * cr + 1;
         self.parent.clear();
         self.parent.push(0);
+        let mut rows = (h, h);
         for y in 0..h {
             for x in 0..w {
                 let e = self.evidence.get(x, y);
@@ -1375,8 +1526,10 @@ impl ImoDetector {
                     self.parent.push(l);
                 }
                 self.labels.set(x, y, l);
+                rows = (rows.0.min(y), y + 1);
             }
         }
+        self.label_rows = rows.0..rows.1;
         for i in 0..self.parent.len() {
             let r = find(&mut self.parent, i as u32);
             self.parent[i] = r;
@@ -1389,19 +1542,11 @@ impl ImoDetector {
             let root = self.parent[i] as usize;
             if self.remap[root] == u32::MAX {
                 self.remap[root] = self.comps.len() as u32;
-                self.comps.push(Comp {
-                    bbox: PixelBox {
-                        x0: usize::MAX,
-                        y0: usize::MAX,
-                        x1: 0,
-                        y1: 0,
-                    },
-                    ..Comp::default()
-                });
+                self.comps.push(empty_comp(0));
             }
             self.remap[i] = self.remap[root];
         }
-        for y in 0..h {
+        for y in self.label_rows.clone() {
             let (lr, ev, res) = (
                 self.labels.row(y),
                 self.evidence.row(y),
@@ -1412,23 +1557,8 @@ impl ImoDetector {
                 if l == 0 || !on(ev[x]) {
                     continue;
                 }
-                let c = &mut self.comps[self.remap[l as usize] as usize];
-                c.bbox.x0 = c.bbox.x0.min(x);
-                c.bbox.y0 = c.bbox.y0.min(y);
-                c.bbox.x1 = c.bbox.x1.max(x);
-                c.bbox.y1 = c.bbox.y1.max(y);
-                c.area += 1;
-                c.evidence += ev[x];
-                c.sx += x as f64;
-                c.sy += y as f64;
-                if !res[x].is_nan() {
-                    c.residual += res[x];
-                    c.residual_n += 1;
-                }
-                c.strong |= ev[x] >= hi;
-                c.peak = c.peak.max(ev[x]);
-                c.vx += self.ev_x.get(x, y);
-                c.vy += self.ev_y.get(x, y);
+                let v = (self.ev_x.get(x, y), self.ev_y.get(x, y));
+                self.comps[self.remap[l as usize] as usize].add_pixel(x, y, ev[x], res[x], hi, v);
             }
         }
     }
@@ -1474,6 +1604,9 @@ impl ImoDetector {
                 self.comps[i].area = 0;
             }
         }
+        if self.params.split_motion_px > 0.0 {
+            self.split_by_motion();
+        }
         // Tight boxes: the pixels of a group with at least `box_fraction` of its peak.
         for c in &mut self.comps {
             c.tight = PixelBox {
@@ -1485,8 +1618,8 @@ impl ImoDetector {
         }
         let frac = self.params.box_fraction;
         let lo = self.params.evidence_low;
-        let (w, h) = self.labels.size();
-        for y in 0..h {
+        let w = self.labels.width();
+        for y in self.label_rows.clone() {
             let (lr, ev) = (self.labels.row(y), self.evidence.row(y));
             for x in 0..w {
                 let l = lr[x];
@@ -1494,7 +1627,8 @@ impl ImoDetector {
                     continue;
                 }
                 let g = self.groups[self.remap[l as usize] as usize] as usize;
-                let c = &mut self.comps[g];
+                let leaf = resolve_split(&self.comps, g, x, y);
+                let c = &mut self.comps[leaf];
                 if ev[x] >= lo.max(frac * c.peak) && ev[x] > 0.0 {
                     c.tight.x0 = c.tight.x0.min(x);
                     c.tight.y0 = c.tight.y0.min(y);
@@ -1508,6 +1642,183 @@ impl ImoDetector {
                 c.tight = c.bbox;
             }
         }
+    }
+}
+
+impl ImoDetector {
+    /// Splits groups whose two sides move differently ([`ImoParams::split_motion_px`]):
+    /// each group large enough is tested, and so are the parts, up to two splits deep.
+    fn split_by_motion(&mut self) {
+        let (min_area, hi, lo) = (
+            self.params.min_area,
+            self.params.evidence_high,
+            self.params.evidence_low,
+        );
+        let mut i = 0;
+        while i < self.comps.len() {
+            let c = self.comps[i];
+            let head = self.groups[i] == i as u32;
+            if !head || !c.strong || c.area < 2 * min_area || c.split.is_some() || c.depth >= 2 {
+                i += 1;
+                continue;
+            }
+            let Some((by_column, at)) = self.best_motion_split(i) else {
+                i += 1;
+                continue;
+            };
+            let (left, right) = (self.comps.len() as u32, self.comps.len() as u32 + 1);
+            self.comps.push(empty_comp(c.depth + 1));
+            self.comps.push(empty_comp(c.depth + 1));
+            self.groups.push(left);
+            self.groups.push(right);
+            self.comps[i].split = Some(MotionSplit {
+                by_column,
+                at,
+                left,
+                right,
+            });
+            // The parts' statistics from their pixels.
+            let b = c.bbox;
+            for y in b.y0..=b.y1 {
+                for x in b.x0..=b.x1 {
+                    let Some((leaf, ev)) = self.leaf_at(x, y, lo) else {
+                        continue;
+                    };
+                    if leaf == left as usize || leaf == right as usize {
+                        let v = (self.ev_x.get(x, y), self.ev_y.get(x, y));
+                        let r = self.residual.get(x, y);
+                        self.comps[leaf].add_pixel(x, y, ev, r, hi, v);
+                    }
+                }
+            }
+            // The parent is no longer an object; its parts are tested in turn.
+            self.comps[i].area = 0;
+            i += 1;
+        }
+    }
+
+    /// The leaf component of pixel `(x, y)` and its evidence, when it is labelled and
+    /// at or above `lo`.
+    #[inline]
+    fn leaf_at(&self, x: usize, y: usize, lo: f32) -> Option<(usize, f32)> {
+        let (l, ev) = (self.labels.get(x, y), self.evidence.get(x, y));
+        if l == 0 || !(ev >= lo && ev > 0.0) {
+            return None;
+        }
+        let g = self.groups[self.remap[l as usize] as usize] as usize;
+        Some((resolve_split(&self.comps, g, x, y), ev))
+    }
+
+    /// The fitted ground flow of the last frame at the mean position of `a`'s
+    /// constraints (working-level pixels per frame).
+    fn ground_flow_at(&self, a: &SplitSums) -> (f64, f64) {
+        let (cx, cy, half) = self.frame_geometry;
+        let n = a[6].max(1.0);
+        self.last_ground
+            .flow((a[9] / n - cx) / half, (a[10] / n - cy) / half)
+    }
+
+    /// The best split of leaf component `i` in two by motion: along a column or a row,
+    /// the one with the largest F statistic, if it reaches `split_f`, the two
+    /// translations differ by `split_motion_px` and each side holds `min_area`
+    /// flagged pixels.
+    fn best_motion_split(&mut self, i: usize) -> Option<(bool, usize)> {
+        let b = self.comps[i].bbox;
+        let (bw, bh) = (b.x1 + 1 - b.x0, b.y1 + 1 - b.y0);
+        let (lo, hi) = (self.params.evidence_low, self.params.evidence_high);
+        self.split_cols.clear();
+        self.split_cols.resize(bw, [0.0; 11]);
+        self.split_rows.clear();
+        self.split_rows.resize(bh, [0.0; 11]);
+        // Normal flow after the camera's motion, clipped against occlusion edges.
+        const CLIP_PX: f32 = 2.0;
+        for y in b.y0..=b.y1 {
+            for x in b.x0..=b.x1 {
+                let Some((leaf, ev)) = self.leaf_at(x, y, lo) else {
+                    continue;
+                };
+                if leaf != i {
+                    continue;
+                }
+                let mut add = [0.0f64; 11];
+                add[7] = 1.0;
+                add[8] = (ev >= hi) as u8 as f64;
+                let sp = self.speed.get(x, y);
+                if !sp.is_nan() {
+                    let (nx, ny) = (self.nx.get(x, y) as f64, self.ny.get(x, y) as f64);
+                    let s = sp.clamp(-CLIP_PX, CLIP_PX) as f64;
+                    add[..7].copy_from_slice(&[
+                        nx * nx,
+                        nx * ny,
+                        ny * ny,
+                        nx * s,
+                        ny * s,
+                        s * s,
+                        1.0,
+                    ]);
+                    add[9] = x as f64;
+                    add[10] = y as f64;
+                }
+                for dst in [
+                    &mut self.split_cols[x - b.x0],
+                    &mut self.split_rows[y - b.y0],
+                ] {
+                    for (d, a) in dst.iter_mut().zip(&add) {
+                        *d += a;
+                    }
+                }
+            }
+        }
+        let (min_area, min_px, f_min) = (
+            self.params.min_area as f64,
+            self.params.split_motion_px as f64,
+            self.params.split_f as f64,
+        );
+        let mut best: Option<(f64, bool, usize)> = None;
+        for (by_column, sums, start) in [
+            (true, &self.split_cols, b.x0),
+            (false, &self.split_rows, b.y0),
+        ] {
+            let mut total = [0.0f64; 11];
+            for a in sums.iter() {
+                for (t, v) in total.iter_mut().zip(a) {
+                    *t += v;
+                }
+            }
+            let Some((e_all, _)) = translation_fit(&total) else {
+                continue;
+            };
+            let mut left = [0.0f64; 11];
+            for (k, a) in sums.iter().enumerate().take(sums.len().saturating_sub(1)) {
+                for (t, v) in left.iter_mut().zip(a) {
+                    *t += v;
+                }
+                let right: SplitSums = std::array::from_fn(|j| total[j] - left[j]);
+                // Each side an object: large enough and strong somewhere.
+                if left[7] < min_area || right[7] < min_area || left[8] < 1.0 || right[8] < 1.0 {
+                    continue;
+                }
+                let (Some((el, dl)), Some((er, dr))) =
+                    (translation_fit(&left), translation_fit(&right))
+                else {
+                    continue;
+                };
+                // The sides move apart, and each against the ground around it.
+                let (gl, gr) = (self.ground_flow_at(&left), self.ground_flow_at(&right));
+                if (dl.0 - dr.0).hypot(dl.1 - dr.1) < min_px
+                    || (dl.0 - gl.0).hypot(dl.1 - gl.1) < min_px
+                    || (dr.0 - gr.0).hypot(dr.1 - gr.1) < min_px
+                {
+                    continue;
+                }
+                let n = total[6];
+                let f = ((e_all - el - er) / 2.0) / ((el + er) / (n - 4.0)).max(1e-12);
+                if f >= f_min && best.is_none_or(|(bf, _, _)| f > bf) {
+                    best = Some((f, by_column, start + k + 1));
+                }
+            }
+        }
+        best.map(|(_, by_column, at)| (by_column, at))
     }
 }
 

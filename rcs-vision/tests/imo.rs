@@ -122,6 +122,62 @@ fn finds_the_moving_object() {
     assert!(score.precision() >= 0.8, "{score:?}");
 }
 
+/// A static textured wall seen by a still camera, with two textured squares of side 28
+/// side by side, both moving right, the left one at 1.2 and the right one at 2.6 px per
+/// frame: they touch in the first frames and stay within `merge_gap` for several.
+fn two_squares(k: usize) -> (Image<u8>, [PixelBox; 2]) {
+    let wall = Texture::new(3, 16, 0.02, 0.08);
+    let tex = Texture::new(9, 16, 0.03, 0.1);
+    let xs = [100.0 + 1.2 * k as f64, 128.0 + 2.6 * k as f64];
+    let oy = 60.0;
+    let boxes = xs.map(|ox| PixelBox {
+        x0: ox as usize,
+        y0: oy as usize,
+        x1: ox as usize + 27,
+        y1: oy as usize + 27,
+    });
+    let img = Image::from_fn(W, H, |x, y| {
+        let (xf, yf) = (x as f64, y as f64);
+        let mut v = wall.sample(xf, yf);
+        for ox in xs {
+            if xf >= ox && xf < ox + 28.0 && yf >= oy && yf < oy + 28.0 {
+                v = 70.0 + 0.8 * (tex.sample(xf - ox, yf - oy) - 128.0);
+            }
+        }
+        v.round().clamp(0.0, 255.0) as u8
+    });
+    (img, boxes)
+}
+
+#[test]
+fn touching_objects_moving_differently_are_split() {
+    // The squares are smaller than most outdoor vehicles: a lower F threshold.
+    let run = |split_motion_px: f32| {
+        let mut det = ImoDetector::new(ImoParams {
+            split_motion_px,
+            split_f: 40.0,
+            ..params()
+        })
+        .unwrap();
+        let mut out = ImoDetections::new();
+        let mut score = DetectionScore::default();
+        for k in 0..8 {
+            let (f, boxes) = two_squares(k);
+            det.process(&f.view(), &mut out).unwrap();
+            if k >= 3 {
+                let found: Vec<PixelBox> = out.objects.iter().map(|o| o.bbox).collect();
+                score.add(&found, &boxes, 0.5);
+            }
+        }
+        score
+    };
+    let (split, merged) = (run(0.3), run(0.0));
+    assert!(
+        split.true_positives >= merged.true_positives + 4,
+        "split {split:?}, not split {merged:?}"
+    );
+}
+
 #[test]
 fn box_matching_counts() {
     let a = PixelBox {
