@@ -230,6 +230,9 @@ pub struct ImoParams {
     /// The F statistic the best split must reach: the drop in squared error per
     /// added parameter against the error per remaining degree of freedom.
     pub split_f: f32,
+    /// Objects whose box is wider than this many times its height are not reported
+    /// (0: no limit): the thin strips the hills' parallax leaves along the horizon.
+    pub max_aspect: f32,
 }
 
 impl Default for ImoParams {
@@ -260,6 +263,7 @@ impl Default for ImoParams {
             ground_decay: 0.0,
             split_motion_px: 0.3,
             split_f: 100.0,
+            max_aspect: 0.0,
         }
     }
 }
@@ -387,6 +391,9 @@ impl ImoParams {
         if !(self.split_f.is_finite() && self.split_f >= 0.0) {
             return bad("split_f", self.split_f.to_string(), "must be >= 0");
         }
+        if !(self.max_aspect.is_finite() && self.max_aspect >= 0.0) {
+            return bad("max_aspect", self.max_aspect.to_string(), "must be >= 0");
+        }
         if self.min_area == 0 {
             return bad("min_area", "0".into(), "must be at least 1");
         }
@@ -427,6 +434,7 @@ impl ImoParams {
             "ground_decay" => self.ground_decay = num("ground_decay", value)?,
             "split_motion_px" => self.split_motion_px = num("split_motion_px", value)?,
             "split_f" => self.split_f = num("split_f", value)?,
+            "max_aspect" => self.max_aspect = num("max_aspect", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -1360,6 +1368,10 @@ impl ImoDetector {
         self.reported.resize(self.comps.len(), false);
         for (gi, c) in self.comps.iter().enumerate() {
             if self.groups[gi] != gi as u32 || !c.strong || c.area < p.min_area {
+                continue;
+            }
+            let (tw, th) = (c.tight.x1 + 1 - c.tight.x0, c.tight.y1 + 1 - c.tight.y0);
+            if p.max_aspect > 0.0 && tw as f32 > p.max_aspect * th as f32 {
                 continue;
             }
             let full = PixelBox {

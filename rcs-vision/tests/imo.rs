@@ -216,6 +216,10 @@ fn bad_input_is_a_clear_error() {
     let mut p = ImoParams::default();
     assert!(p.set("blocks", "0").is_err());
     assert!(p.set("nope", "1").is_err());
+    for key in ["split_motion_px", "split_f", "max_aspect"] {
+        let e = ImoParams::default().set(key, "-1").unwrap_err().to_string();
+        assert!(e.contains(key), "{e}");
+    }
 }
 
 /// Smallest truth vehicle scored, pixels.
@@ -572,6 +576,13 @@ fn outdoor_static_reports(seed: u64, frames: usize, params: &ImoParams) -> usize
         det.process(&scene.render(k).0.view(), &mut out).unwrap();
         if k >= 4 {
             reported += out.objects.len();
+            if std::env::var("RCS_IMO_VERBOSE").is_ok() && !out.objects.is_empty() {
+                // The horizon row of the unshaken camera (pitched down 4 degrees).
+                let cam = scene.camera(k);
+                let hor = cam.intrinsics.cy - cam.intrinsics.focal_px * 4f64.to_radians().tan();
+                let boxes: Vec<PixelBox> = out.objects.iter().map(|o| o.bbox).collect();
+                println!("static seed {seed} frame {k}: horizon {hor:.0}, {boxes:?}");
+            }
         }
     }
     reported
