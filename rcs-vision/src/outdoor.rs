@@ -337,6 +337,100 @@ impl OutdoorParams {
     }
 }
 
+/// `x.floor()` without a libm call: exact for |x| < 2^52 (beyond, `x` is an integer
+/// and `floor` is taken as is).
+#[inline(always)]
+fn floor_exact(x: f64) -> f64 {
+    if x.abs() < 4.0e15 {
+        let t = x as i64 as f64;
+        t - f64::from(u8::from(t > x))
+    } else {
+        x.floor()
+    }
+}
+
+/// `2^e` exactly, for `-1022 <= e <= 1023`.
+#[inline(always)]
+fn pow2(e: i64) -> f64 {
+    f64::from_bits(((1023 + e) as u64) << 52)
+}
+
+/// `x.round().clamp(0.0, 255.0) as u8` without a libm call (the same for every `x`:
+/// `round` is half away from zero, NaN gives 0).
+#[inline(always)]
+fn round_to_u8(x: f64) -> u8 {
+    if !(x > 0.0) {
+        return 0;
+    }
+    if x >= 255.0 {
+        return 255;
+    }
+    let t = x as u32;
+    (t + u32::from(x - t as f64 >= 0.5)) as u8
+}
+
+/// `SplitMix64::normal` from its two uniforms: `u1` (already kept from 0) and `u2`.
+#[inline(always)]
+fn normal_exact(u1: f64, u2: f64) -> f64 {
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// [`normal_exact`] by polynomials, without libm: `ln` on the mantissa reduced to
+/// `[sqrt(1/2), sqrt(2))` (series of `atanh`), `cos(2 pi u2)` by quadrant and Taylor
+/// series on `[-pi/4, pi/4]`. Its error is below `NORMAL_FAST_ERROR` for every pair of
+/// uniforms the generator gives (multiples of `2^-53`, `u1 >= 2^-1022`); the test
+/// `normal_fast_error` measures it.
+#[inline(always)]
+fn normal_fast(u1: f64, u2: f64) -> f64 {
+    // ln(u1) = e ln 2 + ln m, m in [sqrt(1/2), sqrt(2)).
+    let bits = u1.to_bits();
+    let mut e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let mut m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    // Halve m above sqrt(2) (one less in the exponent), without a branch: the
+    // comparison goes either way at random.
+    let big = u64::from(m > std::f64::consts::SQRT_2);
+    m = f64::from_bits(m.to_bits() - (big << 52));
+    e += big as i64;
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    // ln m = 2 atanh(s) = 2 (s + s^3/3 + ... + s^13/13); |s| < 0.172.
+    let p = s2
+        * (1.0 / 3.0
+            + s2 * (1.0 / 5.0
+                + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0 + s2 * (1.0 / 11.0 + s2 * (1.0 / 13.0))))));
+    let ln = e as f64 * std::f64::consts::LN_2 + 2.0 * (s + s * p);
+    let radius = (-2.0 * ln).sqrt();
+    // cos(2 pi u2) = cos(q pi/2 + a), q the nearest quarter turn.
+    let quarters = u2 * 4.0;
+    let q = (quarters + 0.5) as i64;
+    let a = (quarters - q as f64) * std::f64::consts::FRAC_PI_2;
+    let a2 = a * a;
+    // Taylor series to a^13 (sin) and a^14 (cos): the next terms are below 2e-14.
+    let sin = a + a
+        * a2
+        * (-1.0 / 6.0
+            + a2 * (1.0 / 120.0
+                + a2 * (-1.0 / 5040.0
+                    + a2 * (1.0 / 362_880.0
+                        + a2 * (-1.0 / 39_916_800.0 + a2 * (1.0 / 6_227_020_800.0))))));
+    let cos = 1.0
+        + a2 * (-0.5
+            + a2 * (1.0 / 24.0
+                + a2 * (-1.0 / 720.0
+                    + a2 * (1.0 / 40_320.0
+                        + a2 * (-1.0 / 3_628_800.0
+                            + a2 * (1.0 / 479_001_600.0 + a2 * (-1.0 / 87_178_291_200.0)))))));
+    // Quarter turns 0..3: cos, -sin, -cos, sin (selected without a branch).
+    let c = [cos, sin][(q & 1) as usize];
+    let negative = ((q ^ (q >> 1)) & 1) as u64;
+    radius * f64::from_bits(c.to_bits() ^ (negative << 63))
+}
+
+/// Bound on `|normal_fast - normal_exact|` (the measured error is below 1e-12): a
+/// pixel whose value plus noise falls nearer than this (times sigma, plus a margin)
+/// to a rounding step is computed with [`normal_exact`].
+const NORMAL_FAST_ERROR: f64 = 1e-9;
+
 /// A periodic, mip-mapped texture (levels of 2x2 box averages), sampled trilinearly.
 #[derive(Clone, Debug)]
 struct MipTexture {
@@ -356,6 +450,8 @@ impl MipTexture {
         mean: f64,
         contrast: f64,
     ) -> Self {
+        // The sampler masks coordinates by the size.
+        debug_assert!(size.is_power_of_two());
         let tau = std::f64::consts::TAU;
         let mut comps = Vec::with_capacity(waves);
         for _ in 0..waves {
@@ -398,36 +494,52 @@ impl MipTexture {
         Self { levels }
     }
 
+    /// Bilinear sample of one (periodic, power-of-two sized) level at (u, v) in its
+    /// texels: `rem_euclid` by the size is a mask, `floor` a cast (both exact here).
+    #[inline]
     fn bilinear(img: &Image<f32>, u: f64, v: f64) -> f64 {
-        let n = img.width() as i64;
+        let n = img.width();
+        let mask = n as i64 - 1;
         let (u, v) = (u - 0.5, v - 0.5);
-        let (x0, y0) = (u.floor(), v.floor());
+        let (x0, y0) = (floor_exact(u), floor_exact(v));
         let (fx, fy) = (u - x0, v - y0);
-        let xi = (x0 as i64).rem_euclid(n) as usize;
-        let yi = (y0 as i64).rem_euclid(n) as usize;
-        let x1 = (xi + 1) % n as usize;
-        let y1 = (yi + 1) % n as usize;
-        let top = img.get(xi, yi) as f64 * (1.0 - fx) + img.get(x1, yi) as f64 * fx;
-        let bot = img.get(xi, y1) as f64 * (1.0 - fx) + img.get(x1, y1) as f64 * fx;
+        let xi = ((x0 as i64) & mask) as usize;
+        let yi = ((y0 as i64) & mask) as usize;
+        let x1 = (xi + 1) & mask as usize;
+        let y1 = (yi + 1) & mask as usize;
+        let data = img.as_slice();
+        let (r0, r1) = (&data[yi * n..yi * n + n], &data[y1 * n..y1 * n + n]);
+        let top = r0[xi] as f64 * (1.0 - fx) + r0[x1] as f64 * fx;
+        let bot = r1[xi] as f64 * (1.0 - fx) + r1[x1] as f64 * fx;
         top * (1.0 - fy) + bot * fy
     }
 
-    /// Sample at (u, v) in level-0 texels, with `footprint` texels per pixel.
+    /// Sample at (u, v) in level-0 texels, with `footprint` texels per pixel: trilinear
+    /// between the levels `log2(footprint)` falls between. No `log2` where the level is
+    /// the first or the last (the value it would give is exact there).
+    #[inline]
     fn sample(&self, u: f64, v: f64, footprint: f64) -> f64 {
-        let lod = footprint
-            .max(1.0)
-            .log2()
-            .min((self.levels.len() - 1) as f64);
-        let l0 = lod.floor() as usize;
-        let l1 = (l0 + 1).min(self.levels.len() - 1);
+        let last = self.levels.len() - 1;
+        // `footprint.max(1.0).log2().min(last)`; `!(> 1)` also takes NaN to level 0, as
+        // `max` does.
+        let lod = if !(footprint > 1.0) {
+            0.0
+        } else if footprint >= pow2(last as i64) {
+            last as f64
+        } else {
+            footprint.log2().min(last as f64)
+        };
+        // lod >= 0: the cast is the floor.
+        let l0 = lod as usize;
+        let l1 = (l0 + 1).min(last);
         let t = lod - l0 as f64;
-        let s0 = (1u64 << l0) as f64;
-        let s1 = (1u64 << l1) as f64;
-        let a = Self::bilinear(&self.levels[l0], u / s0, v / s0);
+        // Division by a power of two is the product with its exact inverse.
+        let (i0, i1) = (pow2(-(l0 as i64)), pow2(-(l1 as i64)));
+        let a = Self::bilinear(&self.levels[l0], u * i0, v * i0);
         if t <= 0.0 || l1 == l0 {
             return a;
         }
-        let b = Self::bilinear(&self.levels[l1], u / s1, v / s1);
+        let b = Self::bilinear(&self.levels[l1], u * i1, v * i1);
         a + t * (b - a)
     }
 
@@ -446,8 +558,137 @@ struct Vehicle {
     texture: MipTexture,
 }
 
-/// A vehicle box in one frame: centre x, y, cos and sin of the heading, unused.
-type BoxPose = (f64, f64, f64, f64, f64);
+/// One vehicle box prepared for a frame's rays: the camera centre in the box frame (x
+/// along the heading, y left, z up), the slabs, and the pixel rows and columns its
+/// projection can cover (a margin around the corners' projections; every pixel when a
+/// corner is near or behind the camera plane).
+struct BoxRay<'a> {
+    texture: &'a MipTexture,
+    label: u8,
+    u_offset: f64,
+    cos: f64,
+    sin: f64,
+    lo: Vec3,
+    bounds: [(f64, f64); 3],
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+}
+
+impl<'a> BoxRay<'a> {
+    /// Vehicle `i` at `(x, y, heading)` seen by `cam`; `None` when it is wholly behind
+    /// the camera.
+    fn new(
+        v: &'a Vehicle,
+        i: usize,
+        (bx, by, h): (f64, f64, f64),
+        cam: &CameraState,
+        width: usize,
+        height: usize,
+    ) -> Option<Self> {
+        let (c, s) = (h.cos(), h.sin());
+        let o = cam.world_from_camera.translation;
+        let r = cam.world_from_camera.rotation;
+        let (px, py) = (o[0] - bx, o[1] - by);
+        let half = [v.size[0] / 2.0, v.size[1] / 2.0];
+        let bounds = [(-half[0], half[0]), (-half[1], half[1]), (0.0, v.size[2])];
+        // Project the corners: the rays that hit the box are those of the pixels in
+        // their convex hull (all corners in front), none (all behind).
+        let (mut all_front, mut any_front) = (true, false);
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for corner in 0..8 {
+            let lx = if corner & 1 == 0 { -half[0] } else { half[0] };
+            let ly = if corner & 2 == 0 { -half[1] } else { half[1] };
+            let lz = if corner & 4 == 0 { 0.0 } else { v.size[2] };
+            let p = [
+                bx + c * lx - s * ly - o[0],
+                by + s * lx + c * ly - o[1],
+                lz - o[2],
+            ];
+            let cam_p: Vec3 =
+                std::array::from_fn(|j| r[0][j] * p[0] + r[1][j] * p[1] + r[2][j] * p[2]);
+            any_front |= cam_p[2] >= -0.05;
+            if cam_p[2] < 0.05 {
+                all_front = false;
+                continue;
+            }
+            let u = cam.intrinsics.focal_px * cam_p[0] / cam_p[2] + cam.intrinsics.cx;
+            let w = cam.intrinsics.focal_px * cam_p[1] / cam_p[2] + cam.intrinsics.cy;
+            (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(w), v1.max(w));
+        }
+        if !any_front {
+            return None;
+        }
+        // A pixel whose centre is within the hull is hit; 2 pixels of margin cover the
+        // rounding of the two computations.
+        let span = |lo: f64, hi: f64, n: usize| {
+            let a = (lo - 2.0).max(0.0).min(n as f64) as usize;
+            let b = (hi + 3.0).max(0.0).min(n as f64) as usize;
+            a..b
+        };
+        let (rows, cols) = if all_front {
+            (span(v0, v1, height), span(u0, u1, width))
+        } else {
+            (0..height, 0..width)
+        };
+        Some(Self {
+            texture: &v.texture,
+            label: i as u8 + 1,
+            u_offset: 64.0 * i as f64,
+            cos: c,
+            sin: s,
+            lo: [c * px + s * py, -s * px + c * py, o[2]],
+            bounds,
+            rows,
+            cols,
+        })
+    }
+
+    /// The ray along `d` (world, length `norm`) against the box, nearer than `best_t`:
+    /// the entry distance and the shaded texture value there.
+    #[inline]
+    fn hit(&self, d: &Vec3, best_t: f64, norm: f64, f: f64) -> Option<(f64, f64)> {
+        let (c, s, lo, bounds) = (self.cos, self.sin, &self.lo, &self.bounds);
+        let ld = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
+        let (mut t0, mut t1, mut axis) = (0.0f64, best_t, usize::MAX);
+        for a in 0..3 {
+            if ld[a].abs() < 1e-12 {
+                if lo[a] < bounds[a].0 || lo[a] > bounds[a].1 {
+                    return None;
+                }
+                continue;
+            }
+            let (mut ta, mut tb) = ((bounds[a].0 - lo[a]) / ld[a], (bounds[a].1 - lo[a]) / ld[a]);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            if ta > t0 {
+                t0 = ta;
+                axis = a;
+            }
+            t1 = t1.min(tb);
+            if t0 > t1 {
+                return None;
+            }
+        }
+        if axis == usize::MAX || t0 >= best_t {
+            return None;
+        }
+        let p = [lo[0] + t0 * ld[0], lo[1] + t0 * ld[1], lo[2] + t0 * ld[2]];
+        let (u, w, shade) = match axis {
+            0 => (p[1] + 10.0, p[2], 0.9),
+            1 => (p[0], p[2], 1.0),
+            _ => (p[0], p[1] + 5.0, 1.15),
+        };
+        let fp = t0 * norm / f * VEHICLE_TEXELS_PER_M;
+        let value = shade
+            * self.texture.sample(
+                u * VEHICLE_TEXELS_PER_M + self.u_offset,
+                w * VEHICLE_TEXELS_PER_M,
+                fp,
+            );
+        Some((t0, value))
+    }
+}
 
 const GROUND_TEXELS_PER_M: f64 = 32.0;
 const SKYLINE_SAMPLES: usize = 4096;
@@ -730,15 +971,18 @@ impl OutdoorScene {
     ) -> Result<()> {
         check_size("outdoor frame", self.size(), frame.size())?;
         check_size("outdoor labels", self.size(), labels.size())?;
+        let (width, height) = self.size();
         let r = cam.world_from_camera.rotation;
         let o = cam.world_from_camera.translation;
         let f = cam.intrinsics.focal_px;
+        let (cx, cy) = (cam.intrinsics.cx, cam.intrinsics.cy);
         let kf = k as f64;
-        let boxes: [Option<BoxPose>; 3] = std::array::from_fn(|i| {
-            self.vehicles.get(i).map(|v| {
-                let (x, y, h) = Self::vehicle_at(v, kf);
-                (x, y, h.cos(), h.sin(), 0.0)
-            })
+        // Per-vehicle work done once per frame: the ray origin in the box frame, the
+        // slabs, and the pixels the box can cover.
+        let boxes: [Option<BoxRay<'_>>; 3] = std::array::from_fn(|i| {
+            self.vehicles
+                .get(i)
+                .and_then(|v| BoxRay::new(v, i, Self::vehicle_at(v, kf), cam, width, height))
         });
         let mut rng = SplitMix64::new(
             self.params
@@ -746,16 +990,29 @@ impl OutdoorScene {
                 .wrapping_mul(0x9E37_79B9)
                 .wrapping_add(k as u64),
         );
+        let sigma = self.params.noise_sigma;
+        let noise_margin = NORMAL_FAST_ERROR * (1.0 + sigma) + 1e-9;
         let sky_top = 215.0;
-        for y in 0..self.params.height {
+        let hill_scale = 256.0 / std::f64::consts::TAU;
+        let hill_fp = hill_scale / f * 4.0;
+        let ground_mean = self.ground.mean();
+        for y in 0..height {
             let out = frame.row_mut(y);
-            for (x, o_px) in out.iter_mut().enumerate() {
-                let dc = [
-                    (x as f64 - cam.intrinsics.cx) / f,
-                    (y as f64 - cam.intrinsics.cy) / f,
-                    1.0,
+            let lab = labels.row_mut(y);
+            // The ray direction is `r * ((x - cx) / f, (y - cy) / f, 1)`, summed in that
+            // order: the row's term is the same along the row.
+            let dcy = (y as f64 - cy) / f;
+            let row_term = [r[0][1] * dcy, r[1][1] * dcy, r[2][1] * dcy];
+            let in_row = boxes
+                .each_ref()
+                .map(|b| b.as_ref().filter(|b| b.rows.contains(&y)));
+            for (x, (o_px, l_px)) in out.iter_mut().zip(lab.iter_mut()).enumerate() {
+                let dcx = (x as f64 - cx) / f;
+                let d = [
+                    r[0][0] * dcx + row_term[0] + r[0][2],
+                    r[1][0] * dcx + row_term[1] + r[1][2],
+                    r[2][0] * dcx + row_term[2] + r[2][2],
                 ];
-                let d = mat_vec(&r, &dc);
                 let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                 let mut best_t = f64::INFINITY;
                 let mut label = 0u8;
@@ -773,59 +1030,15 @@ impl OutdoorScene {
                         self.ground
                             .sample(gx * GROUND_TEXELS_PER_M, gy * GROUND_TEXELS_PER_M, fp);
                 }
-                for (i, (v, b)) in self.vehicles.iter().zip(&boxes).enumerate() {
-                    let Some((bx, by, c, s, _)) = *b else {
-                        continue;
-                    };
-                    // Ray in the box frame (x along the heading, y left, z up).
-                    let (px, py) = (o[0] - bx, o[1] - by);
-                    let lo = [c * px + s * py, -s * px + c * py, o[2]];
-                    let ld = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
-                    let half = [v.size[0] / 2.0, v.size[1] / 2.0];
-                    let bounds = [(-half[0], half[0]), (-half[1], half[1]), (0.0, v.size[2])];
-                    let (mut t0, mut t1, mut axis) = (0.0f64, best_t, usize::MAX);
-                    let mut hit = true;
-                    for a in 0..3 {
-                        if ld[a].abs() < 1e-12 {
-                            if lo[a] < bounds[a].0 || lo[a] > bounds[a].1 {
-                                hit = false;
-                                break;
-                            }
-                            continue;
-                        }
-                        let (mut ta, mut tb) =
-                            ((bounds[a].0 - lo[a]) / ld[a], (bounds[a].1 - lo[a]) / ld[a]);
-                        if ta > tb {
-                            std::mem::swap(&mut ta, &mut tb);
-                        }
-                        if ta > t0 {
-                            t0 = ta;
-                            axis = a;
-                        }
-                        t1 = t1.min(tb);
-                        if t0 > t1 {
-                            hit = false;
-                            break;
-                        }
-                    }
-                    if !hit || axis == usize::MAX || t0 >= best_t {
+                for b in in_row.iter().flatten() {
+                    if !b.cols.contains(&x) {
                         continue;
                     }
-                    best_t = t0;
-                    label = i as u8 + 1;
-                    let p = [lo[0] + t0 * ld[0], lo[1] + t0 * ld[1], lo[2] + t0 * ld[2]];
-                    let (u, w, shade) = match axis {
-                        0 => (p[1] + 10.0, p[2], 0.9),
-                        1 => (p[0], p[2], 1.0),
-                        _ => (p[0], p[1] + 5.0, 1.15),
-                    };
-                    let fp = t0 * norm / f * VEHICLE_TEXELS_PER_M;
-                    value = shade
-                        * v.texture.sample(
-                            u * VEHICLE_TEXELS_PER_M + 64.0 * i as f64,
-                            w * VEHICLE_TEXELS_PER_M,
-                            fp,
-                        );
+                    if let Some((t0, v)) = b.hit(&d, best_t, norm, f) {
+                        best_t = t0;
+                        label = b.label;
+                        value = v;
+                    }
                 }
                 if best_t.is_infinite() {
                     // Sky and hills at infinity, by direction.
@@ -833,25 +1046,33 @@ impl OutdoorScene {
                     let el = (d[2] / norm).asin();
                     let ridge = self.ridge_at(az);
                     if el < ridge {
-                        let scale = 256.0 / std::f64::consts::TAU;
-                        let fp = scale / f;
-                        value = self
-                            .hills
-                            .sample(az * scale * 4.0, el * scale * 4.0, fp * 4.0);
+                        value = self.hills.sample(
+                            az * hill_scale * 4.0,
+                            el * hill_scale * 4.0,
+                            hill_fp,
+                        );
                     } else {
-                        value =
-                            sky_top - 40.0 * (-el * 8.0).exp() + 10.0 * (1.0 - (-el * 8.0).exp());
+                        let e = (-el * 8.0).exp();
+                        value = sky_top - 40.0 * e + 10.0 * (1.0 - e);
                     }
                 } else if label == 0 && value == 0.0 {
-                    value = self.ground.mean();
+                    value = ground_mean;
                 }
-                let noise = if self.params.noise_sigma > 0.0 {
-                    self.params.noise_sigma * rng.normal()
+                *o_px = if sigma > 0.0 {
+                    // The draws of `rng.normal()`.
+                    let u1 = rng.next_f64().max(f64::MIN_POSITIVE);
+                    let u2 = rng.next_f64();
+                    let q = value + sigma * normal_fast(u1, u2);
+                    // Away from a rounding step the fast noise rounds as the exact one.
+                    if (q - floor_exact(q) - 0.5).abs() > noise_margin {
+                        round_to_u8(q)
+                    } else {
+                        round_to_u8(value + sigma * normal_exact(u1, u2))
+                    }
                 } else {
-                    0.0
+                    round_to_u8(value)
                 };
-                *o_px = (value + noise).round().clamp(0.0, 255.0) as u8;
-                labels.row_mut(y)[x] = label;
+                *l_px = label;
             }
         }
         Ok(())
@@ -908,6 +1129,320 @@ pub fn truth_objects(labels: &ImageView<'_, u8>) -> Vec<TruthObject> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The renderer as it was before it was made fast (fifth session), pixel by pixel:
+    /// the oracle the fast one must equal bit for bit.
+    fn render_reference(
+        scene: &OutdoorScene,
+        k: usize,
+        cam: &CameraState,
+    ) -> (Image<u8>, Image<u8>) {
+        fn sample_ref(t: &MipTexture, u: f64, v: f64, footprint: f64) -> f64 {
+            fn bilinear(img: &Image<f32>, u: f64, v: f64) -> f64 {
+                let n = img.width() as i64;
+                let (u, v) = (u - 0.5, v - 0.5);
+                let (x0, y0) = (u.floor(), v.floor());
+                let (fx, fy) = (u - x0, v - y0);
+                let xi = (x0 as i64).rem_euclid(n) as usize;
+                let yi = (y0 as i64).rem_euclid(n) as usize;
+                let x1 = (xi + 1) % n as usize;
+                let y1 = (yi + 1) % n as usize;
+                let top = img.get(xi, yi) as f64 * (1.0 - fx) + img.get(x1, yi) as f64 * fx;
+                let bot = img.get(xi, y1) as f64 * (1.0 - fx) + img.get(x1, y1) as f64 * fx;
+                top * (1.0 - fy) + bot * fy
+            }
+            let lod = footprint.max(1.0).log2().min((t.levels.len() - 1) as f64);
+            let l0 = lod.floor() as usize;
+            let l1 = (l0 + 1).min(t.levels.len() - 1);
+            let w = lod - l0 as f64;
+            let (s0, s1) = ((1u64 << l0) as f64, (1u64 << l1) as f64);
+            let a = bilinear(&t.levels[l0], u / s0, v / s0);
+            if w <= 0.0 || l1 == l0 {
+                return a;
+            }
+            a + w * (bilinear(&t.levels[l1], u / s1, v / s1) - a)
+        }
+        let (width, height) = scene.size();
+        let (mut frame, mut labels) = (
+            Image::<u8>::new(width, height),
+            Image::<u8>::new(width, height),
+        );
+        let (r, o, f) = (
+            cam.world_from_camera.rotation,
+            cam.world_from_camera.translation,
+            cam.intrinsics.focal_px,
+        );
+        let mut rng = SplitMix64::new(
+            scene
+                .params
+                .seed
+                .wrapping_mul(0x9E37_79B9)
+                .wrapping_add(k as u64),
+        );
+        for y in 0..height {
+            for x in 0..width {
+                let dc = [
+                    (x as f64 - cam.intrinsics.cx) / f,
+                    (y as f64 - cam.intrinsics.cy) / f,
+                    1.0,
+                ];
+                let d = mat_vec(&r, &dc);
+                let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let (mut best_t, mut label, mut value) = (f64::INFINITY, 0u8, 0.0);
+                if d[2] < -1e-9 {
+                    let t = -o[2] / d[2];
+                    best_t = t;
+                    let fp = t * norm / f / (-d[2] / norm).max(1e-3).sqrt() * GROUND_TEXELS_PER_M;
+                    value = sample_ref(
+                        &scene.ground,
+                        (o[0] + t * d[0]) * GROUND_TEXELS_PER_M,
+                        (o[1] + t * d[1]) * GROUND_TEXELS_PER_M,
+                        fp,
+                    );
+                }
+                for (i, v) in scene.vehicles.iter().enumerate() {
+                    let (bx, by, h) = OutdoorScene::vehicle_at(v, k as f64);
+                    let (c, s) = (h.cos(), h.sin());
+                    let (px, py) = (o[0] - bx, o[1] - by);
+                    let lo = [c * px + s * py, -s * px + c * py, o[2]];
+                    let ld = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
+                    let bounds = [
+                        (-v.size[0] / 2.0, v.size[0] / 2.0),
+                        (-v.size[1] / 2.0, v.size[1] / 2.0),
+                        (0.0, v.size[2]),
+                    ];
+                    let (mut t0, mut t1, mut axis, mut hit) = (0.0f64, best_t, usize::MAX, true);
+                    for a in 0..3 {
+                        if ld[a].abs() < 1e-12 {
+                            if lo[a] < bounds[a].0 || lo[a] > bounds[a].1 {
+                                hit = false;
+                                break;
+                            }
+                            continue;
+                        }
+                        let (mut ta, mut tb) =
+                            ((bounds[a].0 - lo[a]) / ld[a], (bounds[a].1 - lo[a]) / ld[a]);
+                        if ta > tb {
+                            std::mem::swap(&mut ta, &mut tb);
+                        }
+                        if ta > t0 {
+                            t0 = ta;
+                            axis = a;
+                        }
+                        t1 = t1.min(tb);
+                        if t0 > t1 {
+                            hit = false;
+                            break;
+                        }
+                    }
+                    if !hit || axis == usize::MAX || t0 >= best_t {
+                        continue;
+                    }
+                    best_t = t0;
+                    label = i as u8 + 1;
+                    let p = [lo[0] + t0 * ld[0], lo[1] + t0 * ld[1], lo[2] + t0 * ld[2]];
+                    let (u, w, shade) = match axis {
+                        0 => (p[1] + 10.0, p[2], 0.9),
+                        1 => (p[0], p[2], 1.0),
+                        _ => (p[0], p[1] + 5.0, 1.15),
+                    };
+                    let fp = t0 * norm / f * VEHICLE_TEXELS_PER_M;
+                    value = shade
+                        * sample_ref(
+                            &v.texture,
+                            u * VEHICLE_TEXELS_PER_M + 64.0 * i as f64,
+                            w * VEHICLE_TEXELS_PER_M,
+                            fp,
+                        );
+                }
+                if best_t.is_infinite() {
+                    let az = d[1].atan2(d[0]);
+                    let el = (d[2] / norm).asin();
+                    if el < scene.ridge_at(az) {
+                        let scale = 256.0 / std::f64::consts::TAU;
+                        value = sample_ref(
+                            &scene.hills,
+                            az * scale * 4.0,
+                            el * scale * 4.0,
+                            scale / f * 4.0,
+                        );
+                    } else {
+                        value = 215.0 - 40.0 * (-el * 8.0).exp() + 10.0 * (1.0 - (-el * 8.0).exp());
+                    }
+                } else if label == 0 && value == 0.0 {
+                    value = scene.ground.mean();
+                }
+                let noise = if scene.params.noise_sigma > 0.0 {
+                    scene.params.noise_sigma * rng.normal()
+                } else {
+                    0.0
+                };
+                frame.set(x, y, (value + noise).round().clamp(0.0, 255.0) as u8);
+                labels.set(x, y, label);
+            }
+        }
+        (frame, labels)
+    }
+
+    #[test]
+    fn fast_renderer_equals_the_reference_on_random_poses() {
+        let mut rng = SplitMix64::new(77);
+        let (w, h) = (48, 36);
+        for case in 0..24u64 {
+            let scene = OutdoorScene::new(OutdoorParams {
+                width: w,
+                height: h,
+                vehicles: 1 + case as usize % 3,
+                noise_sigma: [0.0, 1.0, 3.0][case as usize % 3],
+                seed: case,
+                ..Default::default()
+            })
+            .unwrap();
+            let k = rng.uniform(0.0, 200.0) as usize;
+            // Around a vehicle, near and far, high and low, rolled, looking anywhere.
+            let car = scene.vehicles(k).next().unwrap();
+            let (az, dist) = (rng.uniform(0.0, 6.3), rng.uniform(4.0, 60.0));
+            let eye = [
+                car.position[0] + dist * az.cos(),
+                car.position[1] + dist * az.sin(),
+                rng.uniform(0.5, 12.0),
+            ];
+            let (yaw, pitch, roll) = (
+                az + std::f64::consts::PI + rng.uniform(-0.6, 0.6),
+                rng.uniform(-0.9, 0.4),
+                rng.uniform(-0.3, 0.3),
+            );
+            let (sy, cy) = yaw.sin_cos();
+            let (sp, cp) = pitch.sin_cos();
+            let (sr, cr) = roll.sin_cos();
+            let fwd = [cp * cy, cp * sy, sp];
+            let right0 = [sy, -cy, 0.0];
+            let down0 = [
+                fwd[1] * right0[2] - fwd[2] * right0[1],
+                fwd[2] * right0[0] - fwd[0] * right0[2],
+                fwd[0] * right0[1] - fwd[1] * right0[0],
+            ];
+            let right: Vec3 = std::array::from_fn(|i| right0[i] * cr + down0[i] * sr);
+            let down: Vec3 = std::array::from_fn(|i| down0[i] * cr - right0[i] * sr);
+            let cam = CameraState {
+                world_from_camera: Pose3 {
+                    rotation: std::array::from_fn(|i| [right[i], down[i], fwd[i]]),
+                    translation: eye,
+                },
+                intrinsics: Intrinsics {
+                    focal_px: rng.uniform(20.0, 120.0),
+                    cx: rng.uniform(10.0, 38.0),
+                    cy: rng.uniform(8.0, 28.0),
+                },
+            };
+            let (mut frame, mut labels) = (Image::<u8>::new(w, h), Image::<u8>::new(w, h));
+            scene
+                .render_camera_into(k, &cam, &mut frame.view_mut(), &mut labels.view_mut())
+                .unwrap();
+            let (want_frame, want_labels) = render_reference(&scene, k, &cam);
+            assert_eq!(
+                labels.as_slice(),
+                want_labels.as_slice(),
+                "labels, case {case}"
+            );
+            assert_eq!(
+                frame.as_slice(),
+                want_frame.as_slice(),
+                "frame, case {case}"
+            );
+        }
+    }
+
+    #[test]
+    fn normal_exact_is_the_generators_normal() {
+        let mut a = SplitMix64::new(5);
+        let mut b = a.clone();
+        for _ in 0..10_000 {
+            let u1 = b.next_f64().max(f64::MIN_POSITIVE);
+            let u2 = b.next_f64();
+            assert_eq!(a.normal().to_bits(), normal_exact(u1, u2).to_bits());
+        }
+    }
+
+    #[test]
+    fn normal_fast_error() {
+        let ulp = 1.0 / (1u64 << 53) as f64;
+        let mut u1s = vec![
+            f64::MIN_POSITIVE,
+            ulp,
+            2.0 * ulp,
+            0.5,
+            0.5 - ulp,
+            0.5 + ulp,
+            1.0 - ulp,
+            1.0 - 2.0 * ulp,
+            0.25,
+        ];
+        u1s.extend(
+            [0.5f64.sqrt(), 2.0f64.sqrt() / 4.0]
+                .iter()
+                .flat_map(|&m| [m - ulp, m, m + ulp]),
+        );
+        let mut u2s = vec![0.0, ulp, 1.0 - ulp];
+        u2s.extend(
+            (1..8).flat_map(|i| [i as f64 / 8.0 - ulp, i as f64 / 8.0, i as f64 / 8.0 + ulp]),
+        );
+        let mut rng = SplitMix64::new(9);
+        for _ in 0..2000 {
+            u1s.push(rng.next_f64().max(f64::MIN_POSITIVE));
+            u2s.push(rng.next_f64());
+        }
+        let mut worst = 0.0f64;
+        for &u1 in &u1s {
+            for &u2 in u2s.iter().step_by(7).chain(&u2s[..24]) {
+                worst = worst.max((normal_fast(u1, u2) - normal_exact(u1, u2)).abs());
+            }
+        }
+        for _ in 0..200_000 {
+            let (u1, u2) = (rng.next_f64().max(f64::MIN_POSITIVE), rng.next_f64());
+            worst = worst.max((normal_fast(u1, u2) - normal_exact(u1, u2)).abs());
+        }
+        assert!(worst < NORMAL_FAST_ERROR / 100.0, "{worst:e}");
+    }
+
+    #[test]
+    fn exact_helpers_equal_the_library() {
+        let mut rng = SplitMix64::new(3);
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            254.5,
+            254.49999999999997,
+            255.0,
+            255.5,
+            0.49999999999999994,
+            -1e-300,
+            1e300,
+            -1e300,
+            4.5e15,
+            -4.5e15,
+            4.0e15 - 0.5,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        xs.extend((0..20_000).map(|_| rng.uniform(-300.0, 600.0)));
+        xs.extend((0..2_000).map(|i| i as f64 * 0.5 - 300.0));
+        for &x in &xs {
+            assert_eq!(round_to_u8(x), x.round().clamp(0.0, 255.0) as u8, "{x}");
+            if x.is_finite() {
+                // Equal as numbers (the sign of a zero may differ; no caller sees it).
+                assert_eq!(floor_exact(x), x.floor(), "{x}");
+            }
+        }
+        for e in -60..60 {
+            assert_eq!(pow2(e), 2f64.powi(e as i32));
+        }
+    }
 
     #[test]
     fn pose_algebra() {
