@@ -359,7 +359,7 @@ fn pow2(e: i64) -> f64 {
 /// `round` is half away from zero, NaN gives 0).
 #[inline(always)]
 fn round_to_u8(x: f64) -> u8 {
-    if !(x > 0.0) {
+    if x.is_nan() || x <= 0.0 {
         return 0;
     }
     if x >= 255.0 {
@@ -520,9 +520,9 @@ impl MipTexture {
     #[inline]
     fn sample(&self, u: f64, v: f64, footprint: f64) -> f64 {
         let last = self.levels.len() - 1;
-        // `footprint.max(1.0).log2().min(last)`; `!(> 1)` also takes NaN to level 0, as
+        // `footprint.max(1.0).log2().min(last)`; NaN goes to level 0, as
         // `max` does.
-        let lod = if !(footprint > 1.0) {
+        let lod = if footprint.is_nan() || footprint <= 1.0 {
             0.0
         } else if footprint >= pow2(last as i64) {
             last as f64
