@@ -370,7 +370,7 @@ fn a_corridor_hazard_must_persist_unless_it_is_close() {
     let p = AvoidParams {
         corridor_persist: 3,
         corridor_urgent_factor: 2.0,
-        ..params()
+        ..facing()
     };
     // A surface off to the left (outside the sector ahead) whose depth puts it in the
     // robot's corridor: 0.6 * 0.8 = 0.48 is over the stop threshold, under twice it.
@@ -411,7 +411,7 @@ fn a_corridor_hazard_must_persist_unless_it_is_close() {
 
 #[test]
 fn a_corridor_alarm_with_corridor_turn_deg_turns_at_once_without_backing() {
-    let mut p = params();
+    let mut p = facing();
     p.set("corridor_turn_deg", "45").unwrap();
     assert!(p.set("corridor_turn_deg", "-1").is_ok() && p.validate().is_err());
     p.corridor_turn_deg = 45.0;
@@ -456,4 +456,108 @@ fn a_corridor_alarm_with_corridor_turn_deg_turns_at_once_without_backing() {
     let mut d = Avoider::new(p, 0.0).unwrap();
     let c = d.update(0.0, odo(0.0), Some(&obs(&ahead))).unwrap();
     assert_eq!(c.mode, AvoidMode::Stop);
+}
+
+fn fresh(f: &Image<f32>) -> DivergenceObservation<'_> {
+    DivergenceObservation {
+        field: f.view(),
+        pan_rad: 0.0,
+    }
+}
+
+/// Parameters reading every corridor column as a facing surface, without caution.
+fn facing() -> AvoidParams {
+    AvoidParams {
+        corridor_depth_factor: 1.0,
+        corridor_caution: false,
+        caution_stop_factor: 0.0,
+        ..params()
+    }
+}
+
+/// An avoider whose odometry speed average is at cruise (one cycle with a 0 s window),
+/// then one cycle at 0.05 s with `field`: returns it and that cycle's mode.
+fn warm_with(mut p: AvoidParams, field: &Image<f32>) -> (Avoider, AvoidMode) {
+    p.speed_window_s = 0.0;
+    let mut a = Avoider::new(p, 0.0).unwrap();
+    a.update(0.0, odo(0.0), None).unwrap();
+    let mode = a.update(0.05, odo(0.0), Some(&fresh(field))).unwrap().mode;
+    (a, mode)
+}
+
+#[test]
+fn a_flank_depth_factor_moves_side_surfaces_out_of_the_corridor_and_caution_slows_or_stops() {
+    // 0.8 1/s at 25-30 degrees: as a facing surface 0.5 m away, 0.25 m to the left (in the
+    // 0.3 m corridor); read as a flank (factor 2), 0.5 m to the left (outside it).
+    let side = blob(25.0, 30.0, 0.8);
+    assert_eq!(warm_with(facing(), &side).1, AvoidMode::Stop);
+    let mut p = facing();
+    p.set("corridor_depth_factor", "2").unwrap();
+    assert!(p.set("corridor_depth_factor", "0").is_ok() && p.validate().is_err());
+    p.corridor_depth_factor = 2.0;
+    let (b, mode) = warm_with(p.clone(), &side);
+    assert_eq!(mode, AvoidMode::Wander);
+    let m = b.maps();
+    assert_eq!(m.corridor, 0.0);
+    assert!((m.caution - 0.48).abs() < 1e-3, "{}", m.caution);
+    // Caution off: it does not slow the robot.
+    assert_eq!(m.ahead_divergence, m.ahead_mean);
+    // On: it slows it as the divergence ahead would; over caution_stop_factor times the
+    // stop threshold it stops it.
+    p.set("corridor_caution", "true").unwrap();
+    p.set("caution_stop_factor", "2").unwrap();
+    let (c, mode) = warm_with(p.clone(), &side);
+    assert_eq!(mode, AvoidMode::Wander);
+    assert_eq!(c.maps().ahead_divergence, c.maps().caution);
+    let close = blob(25.0, 30.0, 1.2);
+    assert_eq!(warm_with(p, &close).1, AvoidMode::Stop);
+}
+
+#[test]
+fn a_remembered_obstacle_vetoes_driving_on_blind_into_it() {
+    // 0.45 1/s at 8-12 degrees: a surface ~0.9 m ahead, 0.16 m to the left, under every
+    // alarm. Then the flow is reset (as after a saccade) and the robot creeps on blind.
+    let weak = blob(8.0, 12.0, 0.45);
+    let run = |p: AvoidParams| {
+        let (mut a, mode) = warm_with(p, &weak);
+        assert_eq!(mode, AvoidMode::Wander);
+        a.note_source_reset();
+        let mut last = None;
+        for k in 2..=80 {
+            let t = 0.05 * f64::from(k);
+            let c = a.update(t, odo(0.0), None).unwrap();
+            last = Some((t, c, a.memory_vetoes()));
+            if c.mode != AvoidMode::Wander {
+                break;
+            }
+        }
+        last.unwrap()
+    };
+    let (t, c, vetoes) = run(facing());
+    assert_eq!((c.mode, vetoes), (AvoidMode::Wander, 0), "{t} {c:?}");
+    let mut p = facing();
+    p.set("memory_s", "5").unwrap();
+    // Remembered at ~0.89 m; vetoed within 0.4 m: after ~0.48 m at 0.2 m/s, ~2.4 s.
+    let (t, c, vetoes) = run(p);
+    assert_eq!((c.mode, vetoes), (AvoidMode::TurnAway, 1), "{t} {c:?}");
+    assert!((2.2..2.8).contains(&t), "{t}");
+    // Away from it: it is on the left, the turn is to the right.
+    assert!(c.turn_rate_rad_s < 0.0 && c.speed_m_s == 0.0, "{c:?}");
+}
+
+#[test]
+fn a_corridor_alarm_with_corridor_steer_deg_steers_away_driving_on() {
+    // The side surface of the flank test, read as a facing one (in the corridor): with
+    // corridor_steer_deg it steers right (away from it) instead of stopping.
+    let side = blob(25.0, 30.0, 0.8);
+    let mut p = facing();
+    p.set("corridor_steer_deg", "30").unwrap();
+    let (a, mode) = warm_with(p.clone(), &side);
+    assert_eq!(mode, AvoidMode::Wander);
+    assert_eq!((a.stops(), a.corridor_steers()), (0, 1));
+    let mut b = Avoider::new(p, 0.0).unwrap();
+    b.update(0.0, odo(0.0), None).unwrap();
+    let c = b.update(0.05, odo(0.0), Some(&fresh(&side))).unwrap();
+    assert!(c.heading_change_rad <= -30f64.to_radians() + 1e-9, "{c:?}");
+    assert!(c.turn_rate_rad_s < 0.0, "{c:?}");
 }

@@ -11,7 +11,9 @@
 //! judging false alarms: the behaviour never sees it), and the time and distance (forward,
 //! backward) spent in each mode; with `RCS_SIM_DIAG_STOPS=1` also, for each stop made by
 //! the corridor test, the true range, forward and lateral offset of the surface along the
-//! bearing of the column that raised it.
+//! bearing of the column that raised it. `RCS_SIM_TRACE=all` prints, for every collision
+//! (not only the first) and without stopping the run, the obstacle hit (kind, height
+//! range), the contact's bearing, and the last 8 s of mode, speed and the signals.
 
 use rcs_apps::indoor::{
     AvoidParams, CamusDivergence, ClosedLoop, DivergenceSource, HarnessParams, RunSummary,
@@ -58,7 +60,10 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     )
     .unwrap();
     let wall = std::time::Instant::now();
-    let trace = std::env::var_os("RCS_SIM_TRACE").is_some();
+    let trace_all = std::env::var("RCS_SIM_TRACE").is_ok_and(|v| v == "all");
+    let trace = std::env::var_os("RCS_SIM_TRACE").is_some() && !trace_all;
+    let mut trace_log = std::collections::VecDeque::new();
+    let mut seen_collisions = 0;
     let mut log = std::collections::VecDeque::new();
     let steps = (seconds / 0.01).round() as u64;
     let diag = std::env::var_os("RCS_SIM_DIAG").is_some();
@@ -102,6 +107,52 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
                         r * b.sin(),
                         free
                     );
+                }
+            }
+        }
+        if trace_all {
+            if i % 10 == 0 {
+                let m = lp.avoider.maps();
+                let (kind, dist, zr) = nearest_obstacle(&lp.world, lp.robot.pose.position());
+                let mode = format!("{:?}", lp.avoider.mode());
+                trace_log.push_back(format!(
+                    "  t {:7.1} {mode:8} v {:5.2} w {:5.2} ahead {:.2} corr {:.2}@{:5.1} near {:.2} pan {:5.1} free {:.2} nearest {kind:?} {:.2} m z {:.2}-{:.2}",
+                    lp.time_s(),
+                    lp.robot.twist().v_m_s,
+                    lp.robot.twist().omega_rad_s,
+                    m.ahead_mean,
+                    m.corridor,
+                    m.corridor_bearing_rad.to_degrees(),
+                    m.caution,
+                    lp.pan_rad().to_degrees(),
+                    free_ahead(&lp.world, lp.robot.pose),
+                    dist - 0.2,
+                    zr.0,
+                    zr.1
+                ));
+                if trace_log.len() > 80 {
+                    trace_log.pop_front();
+                }
+            }
+            let n = lp.robot.collisions.count();
+            if n != seen_collisions {
+                seen_collisions = n;
+                let pose = lp.robot.pose;
+                let (kind, _, zr) = nearest_obstacle(&lp.world, pose.position());
+                let bearing = contact_bearing(&lp.world, pose);
+                println!(
+                    "COLLISION {n} at t {:.1} ({:.2}, {:.2}) {:?} v {:.2}: {kind:?} z {:.2}-{:.2}, contact bearing {:.0} deg",
+                    lp.time_s(),
+                    pose.x,
+                    pose.y,
+                    lp.avoider.mode(),
+                    lp.robot.twist().v_m_s,
+                    zr.0,
+                    zr.1,
+                    bearing.to_degrees()
+                );
+                for l in &trace_log {
+                    println!("{l}");
                 }
             }
         }
@@ -174,7 +225,8 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     }
     println!(
         "{name}: {:.1} min, {} collisions (first at {:?} s), forward {:.1}% of nominal \
-         (total {:.1}%, backward {:.1} m), {:.0}x real time, stops {}, recoveries {}, saccades {}",
+         (total {:.1}%, backward {:.1} m), {:.0}x real time, stops {}, recoveries {}, saccades {}, \
+         memory vetoes {}, corridor steers {}",
         s.indoor.sim_time_s / 60.0,
         s.indoor.collisions,
         s.indoor.collision_events.first().map(|e| e.time_s),
@@ -184,7 +236,9 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
         s.indoor.sim_time_s / wall_s,
         s.indoor.stops,
         s.indoor.recoveries,
-        s.indoor.saccades
+        s.indoor.saccades,
+        lp.avoider.memory_vetoes(),
+        lp.avoider.corridor_steers()
     );
     s
 }
@@ -198,6 +252,36 @@ fn free_ahead(world: &World, pose: rcs_apps::sim::Pose2) -> f64 {
         d += 0.02;
     }
     d
+}
+
+/// The obstacle nearest `p`: its kind, distance and height range (diagnostics).
+fn nearest_obstacle(
+    world: &World,
+    p: rcs_apps::sim::Vec2,
+) -> (rcs_apps::sim::ObstacleKind, f64, (f64, f64)) {
+    let mut best = (rcs_apps::sim::ObstacleKind::Wall, f64::INFINITY, (0.0, 0.0));
+    for o in &world.obstacles {
+        let d = o.shape.distance(p);
+        if d < best.1 {
+            best = (o.kind, d, (o.z_min_m, o.z_max_m));
+        }
+    }
+    best
+}
+
+/// Bearing (relative to the heading) of the footprint's point nearest an obstacle.
+fn contact_bearing(world: &World, pose: rcs_apps::sim::Pose2) -> f64 {
+    (0..72)
+        .map(|k| f64::from(k) * 5f64.to_radians() - std::f64::consts::PI)
+        .min_by(|&a, &b| {
+            let c = |t: f64| {
+                world.clearance(
+                    pose.position() + rcs_apps::sim::Vec2::from_angle(pose.yaw + t).scale(0.2),
+                )
+            };
+            c(a).total_cmp(&c(b))
+        })
+        .unwrap_or(0.0)
 }
 
 /// Range to the first surface along `bearing` from the robot (up to 5 m): ground truth for

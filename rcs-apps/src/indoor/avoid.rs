@@ -15,6 +15,13 @@
 //!   (odometry), and returns a [`SteeringCommand`] every call (the behaviour runs at
 //!   20 Hz, divergence arrives at ~4 Hz).
 //!
+//! The corridor test places each column's surface from its divergence. A surface facing
+//! the robot reads `2 V / Z`, one parallel to the motion (a flank) `4 V / Z`: with
+//! `corridor_depth_factor: 2` columns are read as flanks (their true offset), and
+//! `corridor_caution` / `caution_stop_factor` keep the facing-surface reading as a second,
+//! conservative signal that slows the robot and, when strong, stops it (chairs present
+//! facing surfaces, and their bases reach beyond what the camera's middle rows see).
+//!
 //! Divergence is in 1/s (a frontal surface at distance Z approached at speed V has
 //! divergence 2 V / Z, i.e. 2 / time-to-contact); a field in 1/frame is scaled by the
 //! caller's frame rate ([`DivergenceObservation::per_s_from_per_frame`]).
@@ -141,6 +148,42 @@ pub struct AvoidParams {
     /// once instead: no stopping time, no backing up (most such alarms are surfaces
     /// beside the path or noise, with a metre or more free ahead). 0: a full stop.
     pub corridor_turn_deg: f64,
+    /// Factor on the facing-surface depth `2 V / d` of a corridor column before its
+    /// lateral offset is compared with `corridor_half_width_m`. 1: every column is read
+    /// as a facing surface (conservative: a flank beside the path, which reads
+    /// `4 V / Z`, is placed at half its offset). 2 (the default): every column is read as
+    /// a flank (the physically right offset for surfaces parallel to the motion; a facing
+    /// surface off the axis is placed at twice its offset, which `corridor_caution` and
+    /// `caution_stop_factor` make up for). Held-out random seeds 6-15, 60 min each:
+    /// factor 1 without caution 20.6% of nominal forward on average, 1 collision; factor 2
+    /// with caution, stop at 1.5: 27.2%, 0; stop at 2: 29.8%, 4 (chairs approached
+    /// slowly, their seat and post under the thresholds).
+    pub corridor_depth_factor: f64,
+    /// With `corridor_depth_factor` above 1: a column that only the facing-surface depth
+    /// (factor 1) puts in the corridor slows the robot as the divergence ahead does
+    /// (see [`HazardMaps::caution`]), without stopping it.
+    pub corridor_caution: bool,
+    /// A caution value (see [`HazardMaps::caution`]) above this factor times the stop
+    /// threshold stops the robot as the corridor test does (a surface close enough that
+    /// reading it as a flank is too risky). 0 disables.
+    pub caution_stop_factor: f64,
+    /// A corridor-only alarm below its urgent level (see `corridor_urgent_factor`) and not
+    /// boxed in does not stop the robot: it steers this many degrees away from the side of
+    /// the column that raised it, driving on at the slowed speed (the divergence ahead
+    /// slows it), as the paper's robot steered by the flow's balance. 0: the alarm stops.
+    pub corridor_steer_deg: f64,
+    /// Obstacle memory: columns whose divergence (as in the corridor test) exceeds
+    /// `memory_divergence_per_s` are remembered as floor points (at the corridor test's
+    /// depth, placed by dead reckoning from the odometry) for this long, seconds. A
+    /// remembered point that lies in the corridor within `memory_lookahead_m` ahead,
+    /// outside the camera's view (it left the view while the robot steered) or while the
+    /// divergence is stale (the flow window refills after a turn or a saccade), vetoes
+    /// forward motion: the robot turns in place away from it. 0 disables.
+    pub memory_s: f64,
+    /// Least column divergence remembered, 1/s.
+    pub memory_divergence_per_s: f64,
+    /// How far ahead a remembered point vetoes forward motion, metres.
+    pub memory_lookahead_m: f64,
 }
 
 impl Default for AvoidParams {
@@ -188,11 +231,18 @@ impl Default for AvoidParams {
             corridor_persist: 1,
             corridor_urgent_factor: 2.0,
             corridor_turn_deg: 0.0,
+            corridor_depth_factor: 2.0,
+            corridor_caution: true,
+            caution_stop_factor: 1.5,
+            corridor_steer_deg: 0.0,
+            memory_s: 0.0,
+            memory_divergence_per_s: 0.3,
+            memory_lookahead_m: 0.4,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor, corridor_turn_deg";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor, corridor_turn_deg, corridor_depth_factor, corridor_caution, caution_stop_factor, corridor_steer_deg, memory_s, memory_divergence_per_s, memory_lookahead_m";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -242,6 +292,7 @@ impl AvoidParams {
             ("turn_rate_deg_s", self.turn_rate_deg_s),
             ("turn_away_deg", self.turn_away_deg),
             ("recovery_turn_deg", self.recovery_turn_deg),
+            ("corridor_depth_factor", self.corridor_depth_factor),
         ];
         for (name, v) in positive {
             check(
@@ -266,6 +317,11 @@ impl AvoidParams {
             ("stall_time_s", self.stall_time_s),
             ("corridor_urgent_factor", self.corridor_urgent_factor),
             ("corridor_turn_deg", self.corridor_turn_deg),
+            ("caution_stop_factor", self.caution_stop_factor),
+            ("corridor_steer_deg", self.corridor_steer_deg),
+            ("memory_s", self.memory_s),
+            ("memory_divergence_per_s", self.memory_divergence_per_s),
+            ("memory_lookahead_m", self.memory_lookahead_m),
         ];
         for (name, v) in non_negative {
             check(
@@ -345,6 +401,13 @@ impl AvoidParams {
             "corridor_persist" => self.corridor_persist = parse_value(key, value)?,
             "corridor_urgent_factor" => self.corridor_urgent_factor = parse_value(key, value)?,
             "corridor_turn_deg" => self.corridor_turn_deg = parse_value(key, value)?,
+            "corridor_depth_factor" => self.corridor_depth_factor = parse_value(key, value)?,
+            "corridor_caution" => self.corridor_caution = parse_value(key, value)?,
+            "caution_stop_factor" => self.caution_stop_factor = parse_value(key, value)?,
+            "corridor_steer_deg" => self.corridor_steer_deg = parse_value(key, value)?,
+            "memory_s" => self.memory_s = parse_value(key, value)?,
+            "memory_divergence_per_s" => self.memory_divergence_per_s = parse_value(key, value)?,
+            "memory_lookahead_m" => self.memory_lookahead_m = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -416,10 +479,16 @@ pub struct HazardMaps {
     /// Largest divergence of a column whose surface lies in the robot's corridor, times
     /// `corridor_weight`, 1/s.
     pub corridor: f32,
+    /// Like `corridor`, with every column read as a facing surface (depth `2 V / d`,
+    /// whatever `corridor_depth_factor` says): the conservative placement, 1/s.
+    pub caution: f32,
     /// Bearing of the column behind `corridor` (relative to the base, positive left),
     /// radians; 0 when no column is in the corridor.
     pub corridor_bearing_rad: f64,
     row: Vec<f32>,
+    /// Per column: bearing (relative to the base, radians) and the corridor test's
+    /// divergence (least over `corridor_columns` neighbours, 1/s).
+    columns: Vec<(f64, f32)>,
     /// Factor applied to the divergence before anything else (speed normalisation).
     gain: f32,
     /// Forward speed the divergence was measured at (after the gain), m/s: a column's
@@ -443,8 +512,10 @@ impl HazardMaps {
             ahead_divergence: 0.0,
             ahead_mean: 0.0,
             corridor: 0.0,
+            caution: 0.0,
             corridor_bearing_rad: 0.0,
             row: Vec::new(),
+            columns: Vec::new(),
             gain: 1.0,
             depth_speed_m_s: params.cruise_speed_m_s,
             params,
@@ -454,6 +525,18 @@ impl HazardMaps {
     /// The parameters.
     pub fn params(&self) -> &AvoidParams {
         &self.params
+    }
+
+    /// Per column of the last field: bearing relative to the base (radians, positive
+    /// left) and the corridor test's divergence (1/s, after the speed gain).
+    pub fn columns(&self) -> &[(f64, f32)] {
+        &self.columns
+    }
+
+    /// Depth of a facing surface of divergence `d` (1/s) at the speed the last field was
+    /// measured at, times `corridor_depth_factor`, metres.
+    pub fn corridor_depth_m(&self, d: f64) -> f64 {
+        self.params.corridor_depth_factor * 2.0 * self.depth_speed_m_s / d.max(1e-6)
     }
 
     /// Computes the maps from a divergence field (1/s, width = image columns across
@@ -472,6 +555,7 @@ impl HazardMaps {
     ) -> Result<usize, SimError> {
         let w = field.width();
         self.row.resize(w, 0.0);
+        self.columns.resize(w, (0.0, 0.0));
         middle_row_into(field, self.params.middle_rows, &mut self.row)?;
         let p = &self.params;
         let focal = 0.5 * w as f64 / (0.5 * p.hfov_deg.to_radians()).tan();
@@ -479,6 +563,7 @@ impl HazardMaps {
         let ahead = p.ahead_half_width_deg.to_radians();
         let (mut ahead_sum, mut ahead_n) = (0.0f64, 0usize);
         let mut corridor_max = 0.0f64;
+        let mut caution_max = 0.0f64;
         let mut corridor_bearing = 0.0f64;
         for v in self.divergence.iter_mut() {
             *v = 0.0;
@@ -499,14 +584,21 @@ impl HazardMaps {
                 .fold(f32::INFINITY, |m, &v| m.min(v * self.gain))
                 .max(0.0);
             let d_c = f64::from(dc);
+            self.columns[x] = (bearing, dc);
             if p.corridor_half_width_m > 0.0 && d_c > 1e-6 && bearing.abs() < 1.4 {
-                // A facing surface's depth. A flank beside the path (parallel to the
-                // motion) reads 2 du/dx = 4 V / Z, twice as much, so it is placed at half
-                // its lateral offset, into the corridor: most corridor stops. Reading
-                // columns as flanks (twice this depth) was measured: 12 collisions in the
-                // 26 min gauntlet, those flank alarms also catch chairs seen edge-on.
-                let depth = 2.0 * self.depth_speed_m_s / d_c;
-                if (depth * bearing.tan()).abs() < p.corridor_half_width_m && d_c > corridor_max {
+                // Offset as a facing surface (depth 2 V / d): the caution signal. A flank
+                // beside the path (parallel to the motion) reads 2 du/dx = 4 V / Z, twice
+                // as much, so this places it at half its offset, into the corridor (most
+                // stops were such). The corridor test proper uses `corridor_depth_factor`
+                // (2: flanks at their true offset). Flanks alone (no caution) collided
+                // with chairs: their facing seat and post are then placed twice as far
+                // out, and their base reaches 0.27 m beyond the post, below these rows.
+                let lateral = (2.0 * self.depth_speed_m_s / d_c * bearing.tan()).abs();
+                if lateral < p.corridor_half_width_m {
+                    caution_max = caution_max.max(d_c);
+                }
+                if p.corridor_depth_factor * lateral < p.corridor_half_width_m && d_c > corridor_max
+                {
                     corridor_max = d_c;
                     corridor_bearing = bearing;
                 }
@@ -526,8 +618,12 @@ impl HazardMaps {
         };
         self.ahead_mean = mean_ahead as f32;
         self.corridor = (p.corridor_weight * corridor_max) as f32;
+        self.caution = (p.corridor_weight * caution_max) as f32;
         self.corridor_bearing_rad = corridor_bearing;
         self.ahead_divergence = self.ahead_mean.max(self.corridor);
+        if p.corridor_caution {
+            self.ahead_divergence = self.ahead_divergence.max(self.caution);
+        }
         let mut best = 0;
         for i in 0..p.candidates {
             let h = p.candidate_heading(i);
@@ -635,7 +731,19 @@ pub struct Avoider {
     stalls_total: usize,
     /// Fresh fields in a row whose corridor test exceeded the stop threshold.
     corridor_streak: usize,
+    /// Dead-reckoned position from the odometry (x, y), metres.
+    position: (f64, f64),
+    /// Remembered obstacle points (x, y, time seen), a ring of `MEMORY_POINTS`.
+    memory: Vec<(f64, f64, f64)>,
+    memory_next: usize,
+    /// Camera pan of the last fresh field, radians.
+    last_pan_rad: f64,
+    memory_vetoes_total: usize,
+    steers_total: usize,
 }
+
+/// Capacity of the obstacle memory (points).
+const MEMORY_POINTS: usize = 256;
 
 impl Avoider {
     /// A behaviour that wanders towards world heading `goal_yaw`.
@@ -665,6 +773,12 @@ impl Avoider {
             stall_since_s: None,
             stalls_total: 0,
             corridor_streak: 0,
+            position: (0.0, 0.0),
+            memory: Vec::with_capacity(MEMORY_POINTS),
+            memory_next: 0,
+            last_pan_rad: 0.0,
+            memory_vetoes_total: 0,
+            steers_total: 0,
         })
     }
 
@@ -696,6 +810,84 @@ impl Avoider {
     /// Stalls (pushing against something unseen, told by odometry) so far.
     pub fn stalls(&self) -> usize {
         self.stalls_total
+    }
+
+    /// Corridor alarms answered by steering away instead of stopping, so far.
+    pub fn corridor_steers(&self) -> usize {
+        self.steers_total
+    }
+
+    /// Forward motions vetoed by a remembered obstacle out of view so far.
+    pub fn memory_vetoes(&self) -> usize {
+        self.memory_vetoes_total
+    }
+
+    /// Remembers the columns of the last field whose divergence reaches
+    /// `memory_divergence_per_s`, as floor points at the corridor test's depth.
+    fn remember(&mut self, now_s: f64, yaw_rad: f64) {
+        let p = &self.maps.params;
+        if p.memory_s <= 0.0 {
+            return;
+        }
+        let (threshold, reach) = (
+            p.memory_divergence_per_s,
+            2.0 * p.corridor_half_width_m + 1.0,
+        );
+        for &(bearing, d) in &self.maps.columns {
+            let d = f64::from(d);
+            if d < threshold {
+                continue;
+            }
+            let depth = self.maps.corridor_depth_m(d);
+            if depth > reach {
+                continue;
+            }
+            let (s, c) = (yaw_rad + bearing).sin_cos();
+            let point = (
+                self.position.0 + depth * c,
+                self.position.1 + depth * s,
+                now_s,
+            );
+            if self.memory.len() < MEMORY_POINTS {
+                self.memory.push(point);
+            } else {
+                self.memory[self.memory_next] = point;
+            }
+            self.memory_next = (self.memory_next + 1) % MEMORY_POINTS;
+        }
+    }
+
+    /// The side to turn to (+1 left, -1 right) when a remembered point out of the camera's
+    /// view lies in the corridor ahead, else `None`.
+    fn memory_veto(&self, now_s: f64, yaw_rad: f64) -> Option<f64> {
+        let p = &self.maps.params;
+        if p.memory_s <= 0.0 {
+            return None;
+        }
+        let half_view = 0.45 * p.hfov_deg.to_radians();
+        let (s, c) = yaw_rad.sin_cos();
+        let mut nearest: Option<(f64, f64)> = None;
+        for &(x, y, t) in &self.memory {
+            if now_s - t > p.memory_s {
+                continue;
+            }
+            let (dx, dy) = (x - self.position.0, y - self.position.1);
+            let (fx, fy) = (c * dx + s * dy, -s * dx + c * dy);
+            if fx < -0.05 || fx > p.memory_lookahead_m || fy.abs() >= p.corridor_half_width_m {
+                continue;
+            }
+            // In view and looked at again by a field since: the fresh tests judge it. While
+            // the data is stale (after a turn or a saccade) every remembered point counts.
+            if t <= self.last_fresh_s
+                && wrap_angle(fy.atan2(fx) - self.last_pan_rad).abs() < half_view
+            {
+                continue;
+            }
+            if nearest.is_none_or(|(f, _)| fx < f) {
+                nearest = Some((fx, fy));
+            }
+        }
+        nearest.map(|(_, fy)| if fy > 0.0 { -1.0 } else { 1.0 })
     }
 
     /// Tells the behaviour that the divergence source was reset (a saccade, or the end of
@@ -749,6 +941,9 @@ impl Avoider {
         // Plain scalars: the copy allocates nothing.
         let p = self.maps.params.clone();
         let yaw_rad = odometry.yaw_rad;
+        let step = odometry.speed_m_s * (now_s - self.last_update_s).max(0.0);
+        self.position.0 += step * yaw_rad.cos();
+        self.position.1 += step * yaw_rad.sin();
         if self.stalled(now_s, odometry.speed_m_s) {
             self.stalls_total += 1;
             self.stall_since_s = None;
@@ -777,6 +972,8 @@ impl Avoider {
             }
             self.last_fresh_s = now_s;
             self.best = self.maps.compute(&obs.field, obs.pan_rad, previous, goal)?;
+            self.last_pan_rad = obs.pan_rad;
+            self.remember(now_s, yaw_rad);
             if self.mode == AvoidMode::Settle {
                 self.enter(AvoidMode::Wander, now_s);
             }
@@ -792,13 +989,30 @@ impl Avoider {
                 0
             };
             let ahead_alarm = f64::from(self.maps.ahead_mean) > p.stop_divergence_per_s;
-            let urgent =
-                f64::from(self.maps.corridor) > p.corridor_urgent_factor * p.stop_divergence_per_s;
-            if ahead_alarm
-                || all_hazard
-                || (corridor_alarm && self.corridor_streak >= p.corridor_persist)
-                || urgent
-            {
+            let urgent = f64::from(self.maps.corridor)
+                > p.corridor_urgent_factor * p.stop_divergence_per_s
+                || (p.caution_stop_factor > 0.0
+                    && f64::from(self.maps.caution)
+                        > p.caution_stop_factor * p.stop_divergence_per_s);
+            let corridor_stop = corridor_alarm && self.corridor_streak >= p.corridor_persist;
+            let steer = p.corridor_steer_deg > 0.0
+                && corridor_stop
+                && !(ahead_alarm || all_hazard || urgent)
+                && self.stops.len() + 1 < p.boxed_in_stops;
+            if steer {
+                // Steer away from the column's side while driving on (slowed).
+                self.steers_total += 1;
+                let b = self.maps.corridor_bearing_rad;
+                let away = if b.abs() < 1e-3 {
+                    self.freer_side()
+                } else {
+                    -b.signum()
+                };
+                let best = p.candidate_heading(self.best);
+                // At least the steer angle, more when the hazard maps say so.
+                let change = away * (best * away).max(p.corridor_steer_deg.to_radians());
+                self.target_yaw = wrap_angle(yaw_rad + change);
+            } else if ahead_alarm || all_hazard || corridor_stop || urgent {
                 self.corridor_streak = 0;
                 self.stops.retain(|&t| now_s - t <= p.boxed_in_window_s);
                 if self.stops.len() < self.stops.capacity() {
@@ -836,6 +1050,16 @@ impl Avoider {
             } else {
                 self.target_yaw = wrap_angle(yaw_rad + p.candidate_heading(self.best));
             }
+        }
+        if matches!(self.mode, AvoidMode::Wander | AvoidMode::Settle)
+            && let Some(side) = self.memory_veto(now_s, yaw_rad)
+        {
+            // Something seen before it left the view is in the way: turn away in place.
+            self.memory_vetoes_total += 1;
+            self.turn_sign = side;
+            self.turn_left_rad = p.turn_away_deg.to_radians().min(45f64.to_radians());
+            self.turn_last_yaw = yaw_rad;
+            self.enter(AvoidMode::TurnAway, now_s);
         }
         let in_mode = now_s - self.mode_since_s;
         let cmd = match self.mode {
