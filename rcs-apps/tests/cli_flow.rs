@@ -36,6 +36,17 @@ fn sequence(d: &Path, n: usize, w: usize, h: usize) -> (Vec<String>, String) {
     (frames, gt.display().to_string())
 }
 
+/// Runs `rcs ARGS`, checks it succeeded and parses its JSON output.
+fn rcs_json(args: &[&str]) -> serde_json::Value {
+    let out = rcs(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn assert_clean_failure(out: &Output, needle: &str) {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "should fail: {err}");
@@ -67,13 +78,7 @@ fn camus_json_with_ground_truth_out_and_picture() {
         "--json",
     ];
     args.extend(frames.iter().map(String::as_str));
-    let out = rcs(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = rcs_json(&args);
     assert_eq!(v["method"], "camus");
     assert_eq!(v["width"], 48);
     assert_eq!(v["height"], 40);
@@ -201,13 +206,7 @@ fn liu_starts_from_a_named_preset() {
     ];
     args.extend(frames.iter().map(String::as_str));
     args.extend(["--reference", "2"]);
-    let out = rcs(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = rcs_json(&args);
     assert_eq!(v["preset"], "fast");
     assert!(v["aae_deg"].as_f64().unwrap() < 5.0, "{v}");
     let out = rcs(&[
