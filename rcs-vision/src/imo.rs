@@ -400,7 +400,8 @@ impl ImoParams {
         Ok(())
     }
 
-    /// Sets one parameter from text (`--set KEY=VALUE`), then validates.
+    /// Sets one parameter from text (`--set KEY=VALUE`), then validates; on an error
+    /// `self` is left as it was.
     ///
     /// # Errors
     /// [`VisionError::InvalidParameter`] for an unknown key or a bad value.
@@ -408,33 +409,34 @@ impl ImoParams {
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T> {
             crate::error::parse_param(name, v, "not a valid value")
         }
+        let mut next = self.clone();
         match key {
-            "working_level" => self.working_level = num("working_level", value)?,
-            "compensate_rotation" => self.compensate_rotation = num("compensate_rotation", value)?,
-            "min_gradient" => self.min_gradient = num("min_gradient", value)?,
-            "fit_stride" => self.fit_stride = num("fit_stride", value)?,
-            "fit_iterations" => self.fit_iterations = num("fit_iterations", value)?,
-            "warm_iterations" => self.warm_iterations = num("warm_iterations", value)?,
-            "registration_passes" => self.registration_passes = num("registration_passes", value)?,
-            "far_field" => self.far_field = num("far_field", value)?,
-            "violation_px" => self.violation_px = num("violation_px", value)?,
-            "residual_cap_px" => self.residual_cap_px = num("residual_cap_px", value)?,
-            "gradient_ref" => self.gradient_ref = num("gradient_ref", value)?,
-            "pool_radius" => self.pool_radius = num("pool_radius", value)?,
-            "persistence" => self.persistence = num("persistence", value)?,
-            "evidence_high" => self.evidence_high = num("evidence_high", value)?,
-            "evidence_low" => self.evidence_low = num("evidence_low", value)?,
-            "box_fraction" => self.box_fraction = num("box_fraction", value)?,
-            "min_area" => self.min_area = num("min_area", value)?,
-            "min_age" => self.min_age = num("min_age", value)?,
-            "close_radius" => self.close_radius = num("close_radius", value)?,
-            "merge_gap" => self.merge_gap = num("merge_gap", value)?,
-            "split_cos" => self.split_cos = num("split_cos", value)?,
-            "merge_gap_motion" => self.merge_gap_motion = num("merge_gap_motion", value)?,
-            "ground_decay" => self.ground_decay = num("ground_decay", value)?,
-            "split_motion_px" => self.split_motion_px = num("split_motion_px", value)?,
-            "split_f" => self.split_f = num("split_f", value)?,
-            "max_aspect" => self.max_aspect = num("max_aspect", value)?,
+            "working_level" => next.working_level = num("working_level", value)?,
+            "compensate_rotation" => next.compensate_rotation = num("compensate_rotation", value)?,
+            "min_gradient" => next.min_gradient = num("min_gradient", value)?,
+            "fit_stride" => next.fit_stride = num("fit_stride", value)?,
+            "fit_iterations" => next.fit_iterations = num("fit_iterations", value)?,
+            "warm_iterations" => next.warm_iterations = num("warm_iterations", value)?,
+            "registration_passes" => next.registration_passes = num("registration_passes", value)?,
+            "far_field" => next.far_field = num("far_field", value)?,
+            "violation_px" => next.violation_px = num("violation_px", value)?,
+            "residual_cap_px" => next.residual_cap_px = num("residual_cap_px", value)?,
+            "gradient_ref" => next.gradient_ref = num("gradient_ref", value)?,
+            "pool_radius" => next.pool_radius = num("pool_radius", value)?,
+            "persistence" => next.persistence = num("persistence", value)?,
+            "evidence_high" => next.evidence_high = num("evidence_high", value)?,
+            "evidence_low" => next.evidence_low = num("evidence_low", value)?,
+            "box_fraction" => next.box_fraction = num("box_fraction", value)?,
+            "min_area" => next.min_area = num("min_area", value)?,
+            "min_age" => next.min_age = num("min_age", value)?,
+            "close_radius" => next.close_radius = num("close_radius", value)?,
+            "merge_gap" => next.merge_gap = num("merge_gap", value)?,
+            "split_cos" => next.split_cos = num("split_cos", value)?,
+            "merge_gap_motion" => next.merge_gap_motion = num("merge_gap_motion", value)?,
+            "ground_decay" => next.ground_decay = num("ground_decay", value)?,
+            "split_motion_px" => next.split_motion_px = num("split_motion_px", value)?,
+            "split_f" => next.split_f = num("split_f", value)?,
+            "max_aspect" => next.max_aspect = num("max_aspect", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -443,7 +445,9 @@ impl ImoParams {
                 });
             }
         }
-        self.validate()
+        next.validate()?;
+        *self = next;
+        Ok(())
     }
 }
 

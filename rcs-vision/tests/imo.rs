@@ -220,6 +220,10 @@ fn bad_input_is_a_clear_error() {
         let e = ImoParams::default().set(key, "-1").unwrap_err().to_string();
         assert!(e.contains(key), "{e}");
     }
+    // a value that parses but fails validation is not kept
+    let mut p = ImoParams::default();
+    assert!(p.set("split_f", "-1").is_err());
+    assert_eq!(p.split_f, ImoParams::default().split_f);
 }
 
 /// Smallest truth vehicle scored, pixels.
