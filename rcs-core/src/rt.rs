@@ -80,9 +80,10 @@ pub struct RunReport {
     pub diagnostics: Diagnostics,
     /// The reports of the levels probed ([`RealTimeExecutor::probe`]), lowest first.
     pub probes: Vec<ProbeReport>,
-    /// Where the deadlines fell: this many microseconds after each whole millisecond of
-    /// `CLOCK_MONOTONIC` (set by the hierarchy's [`CyclePhase`]; with levels whose
-    /// periods are not whole milliseconds, the first deadline's).
+    /// Where hierarchy time 0 fell on the clock: this many microseconds after a whole
+    /// millisecond of `CLOCK_MONOTONIC` (set by the hierarchy's [`CyclePhase`]). Every
+    /// deadline is this plus a whole number of its level's periods: for periods that are
+    /// whole milliseconds, every deadline's own offset.
     pub deadline_phase_us: f64,
 }
 
@@ -214,12 +215,9 @@ impl RealTimeExecutor {
             memory_lock,
             diagnostics: h.diagnostics(),
             probes,
-            deadline_phase_us: start
-                .t0
-                .load(Ordering::Acquire)
-                .wrapping_sub(start_ns)
-                .checked_rem(PHASE_GRID_NS)
-                .map_or(0.0, |r| r as f64 / 1e3),
+            deadline_phase_us: (start.t0.load(Ordering::Acquire).wrapping_sub(start_ns)
+                % PHASE_GRID_NS) as f64
+                / 1e3,
         })
     }
 
