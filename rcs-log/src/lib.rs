@@ -29,8 +29,8 @@ pub use reader::{
     scan, scan_bytes,
 };
 pub use recorder::{
-    ChannelId, ChannelReport, ChannelSpec, Compression, Decimation, FlushClock, Producer,
-    PushOutcome, RecordReport, Recorder, RecorderConfig, RunMetadata, WhenFull,
+    ChannelId, ChannelReport, ChannelSpec, Compression, Decimation, FlushClock, PauseSwitch,
+    Producer, PushOutcome, RecordReport, Recorder, RecorderConfig, RunMetadata, WhenFull,
 };
 pub use schema::{
     ChannelKind, CompressedImage, ErasedEncoder, FrameTransform, ImageEncoding, JsonPayload,

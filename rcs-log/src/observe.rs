@@ -27,7 +27,9 @@ use serde::Serialize;
 
 use crate::ChannelSpec;
 use crate::LogError;
-use crate::recorder::{ChannelId, Decimation, Producer, RecordReport, Recorder, RecorderConfig};
+use crate::recorder::{
+    ChannelId, Decimation, PauseSwitch, Producer, RecordReport, Recorder, RecorderConfig,
+};
 use crate::schema::{ChannelKind, ErasedEncoder, ImageEncoding, Payload};
 
 /// Name of the metadata record written at the end of a hierarchy recording: for each
@@ -193,6 +195,9 @@ struct StatusMsg {
 
 impl Observer for RecordingObserver {
     fn on_write(&self, e: &WriteEvent<'_>) {
+        if self.producer.is_paused() {
+            return;
+        }
         if let Some((routes, slot)) = self.writes.get(e.entry) {
             if let Some(w) = self.writers.get(*slot) {
                 // Allocates once per entry, at its first write.
@@ -211,6 +216,9 @@ impl Observer for RecordingObserver {
         }
     }
     fn on_command(&self, e: &CommandEvent<'_>) {
+        if self.producer.is_paused() {
+            return;
+        }
         if let Some(&ch) = self.commands.get(e.subordinate) {
             let encode = self
                 .command_codecs
@@ -227,6 +235,9 @@ impl Observer for RecordingObserver {
         }
     }
     fn on_status(&self, e: &StatusEvent<'_>) {
+        if self.producer.is_paused() {
+            return;
+        }
         if let Some(&ch) = self.statuses.get(e.node) {
             self.producer.push(
                 ch,
@@ -391,6 +402,12 @@ impl HierarchyRecorder {
     /// A producer for channels added to the config by hand.
     pub fn producer(&self) -> Producer {
         self.recorder.producer()
+    }
+
+    /// A switch that pauses and resumes the recording from any thread (see
+    /// [`PauseSwitch`]); while paused the observer returns before looking anything up.
+    pub fn pause_switch(&self) -> PauseSwitch {
+        self.recorder.pause_switch()
     }
 
     /// Finish the log (see [`Recorder::finish`]). Pushes that arrive afterwards (the

@@ -36,6 +36,9 @@ pub const RUN_METADATA: &str = "rcs.run";
 pub const CHANNELS_METADATA: &str = "rcs.channels";
 /// Name of the metadata record with the per-channel drop counts, written at the end.
 pub const DROPS_METADATA: &str = "rcs.recorder.drops";
+/// Name of the metadata record that says how often the recording was paused
+/// ([`PauseSwitch`]; key `pauses`), present only when it was.
+pub const PAUSES_METADATA: &str = "rcs.recorder.pauses";
 /// How long the writer sleeps when the queue is empty (at most the flush interval).
 const WRITER_IDLE_POLL: Duration = Duration::from_millis(1);
 
@@ -289,6 +292,10 @@ struct Shared {
     specs: Vec<ChannelSpec>,
     counters: Vec<ChannelCounters>,
     stopping: AtomicBool,
+    /// Pushes are ignored while set ([`PauseSwitch`]).
+    paused: AtomicBool,
+    /// Times the recording went from running to paused.
+    pauses: AtomicU64,
     rejected_after_finish: AtomicU64,
     encode_errors: Mutex<Vec<String>>,
     /// Metadata records handed to [`Recorder::finish_with`], written at the end.
@@ -317,6 +324,8 @@ pub enum PushOutcome {
     Decimated,
     /// Dropped because the queue was full (counted).
     Dropped,
+    /// Ignored because the recording is paused ([`PauseSwitch`]); not counted as offered.
+    Paused,
     /// Rejected: unknown channel, wrong payload type, or the recorder is finishing.
     Rejected,
 }
@@ -340,6 +349,9 @@ impl Producer {
         }
         if !payload.fits(&spec.kind) {
             return PushOutcome::Rejected;
+        }
+        if self.shared.paused.load(Ordering::Relaxed) {
+            return PushOutcome::Paused;
         }
         let n = counters.offered.fetch_add(1, Ordering::Relaxed);
         let keep = match spec.decimation {
@@ -387,6 +399,11 @@ impl Producer {
         }
     }
 
+    /// `true` while the recording is paused (see [`PauseSwitch`]).
+    pub fn is_paused(&self) -> bool {
+        self.shared.paused.load(Ordering::Relaxed)
+    }
+
     /// The id of the channel on `topic`.
     pub fn channel(&self, topic: &str) -> Option<ChannelId> {
         self.shared
@@ -394,6 +411,31 @@ impl Producer {
             .iter()
             .position(|s| s.topic == topic)
             .map(ChannelId)
+    }
+}
+
+/// Pauses and resumes a recording from any thread: while paused, pushes return
+/// [`PushOutcome::Paused`] and are neither queued nor counted (the log has a gap, not
+/// drops); the writer keeps draining what was queued before. The number of pauses is in
+/// [`RecordReport::pauses`] and, when not zero, in the log's [`PAUSES_METADATA`] record.
+/// Cheap to clone; a relaxed atomic flag, so it may be flipped from a cycle thread.
+#[derive(Clone)]
+pub struct PauseSwitch(Arc<Shared>);
+
+impl PauseSwitch {
+    /// Stops recording new messages (no effect when already paused).
+    pub fn pause(&self) {
+        if !self.0.paused.swap(true, Ordering::Relaxed) {
+            self.0.pauses.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    /// Records again.
+    pub fn resume(&self) {
+        self.0.paused.store(false, Ordering::Relaxed);
+    }
+    /// `true` while paused.
+    pub fn is_paused(&self) -> bool {
+        self.0.paused.load(Ordering::Relaxed)
     }
 }
 
@@ -425,6 +467,8 @@ pub struct RecordReport {
     pub file_bytes: u64,
     /// Messages rejected because they came after `finish` began.
     pub rejected_after_finish: u64,
+    /// Times the recording was paused ([`PauseSwitch`]).
+    pub pauses: u64,
     /// Messages the writer could not encode (first few reasons).
     pub encode_errors: Vec<String>,
     /// CPU time the writer thread used (Linux; `None` elsewhere), for throughput per core.
@@ -535,6 +579,8 @@ impl Recorder {
                 .collect(),
             specs: config.channels.clone(),
             stopping: AtomicBool::new(false),
+            paused: AtomicBool::new(false),
+            pauses: AtomicU64::new(0),
             rejected_after_finish: AtomicU64::new(0),
             encode_errors: Mutex::new(Vec::new()),
             final_metadata: Mutex::new(Vec::new()),
@@ -568,6 +614,11 @@ impl Recorder {
             Some(p) => p.clone(),
             None => unreachable_producer(),
         }
+    }
+
+    /// A switch that pauses and resumes this recording from any thread.
+    pub fn pause_switch(&self) -> PauseSwitch {
+        PauseSwitch(Arc::clone(&self.producer().shared))
     }
 
     /// Push through the recorder's own handle (see [`Producer::push`]).
@@ -625,6 +676,7 @@ impl Recorder {
             writer_cpu_seconds: totals.cpu_seconds,
             writer_pinned: totals.pinned,
             rejected_after_finish: shared.rejected_after_finish.load(Ordering::Relaxed),
+            pauses: shared.pauses.load(Ordering::Relaxed),
             encode_errors: shared
                 .encode_errors
                 .lock()
@@ -653,6 +705,8 @@ fn unreachable_producer() -> Producer {
             specs: Vec::new(),
             counters: Vec::new(),
             stopping: AtomicBool::new(true),
+            paused: AtomicBool::new(false),
+            pauses: AtomicU64::new(0),
             rejected_after_finish: AtomicU64::new(0),
             encode_errors: Mutex::new(Vec::new()),
             final_metadata: Mutex::new(Vec::new()),
@@ -827,6 +881,13 @@ fn writer_loop(
         name: DROPS_METADATA.to_string(),
         metadata: drops,
     })?;
+    let pauses = shared.pauses.load(Ordering::Relaxed);
+    if pauses > 0 {
+        writer.write_metadata(&mcap::records::Metadata {
+            name: PAUSES_METADATA.to_string(),
+            metadata: BTreeMap::from([("pauses".to_string(), pauses.to_string())]),
+        })?;
+    }
     writer.finish()?;
     let file = writer
         .into_inner()

@@ -291,3 +291,50 @@ fn the_hierarchy_file_decimates_an_entry_unless_the_options_say_otherwise() -> a
     assert_eq!(counts(&rep, "/s"), (2000, 0));
     Ok(())
 }
+
+#[test]
+fn pausing_a_hierarchy_recording_leaves_out_what_was_written_meanwhile() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("p.mcap");
+    let h = hierarchy();
+    let rec = HierarchyRecorder::start(
+        &h,
+        &path,
+        RecorderConfig::default(),
+        &Encoders::with_builtins(),
+        &RecordOptions {
+            clock_mode: "simulated".into(),
+            ..RecordOptions::default()
+        },
+    )?;
+    let switch = rec.pause_switch();
+    let mut sim = SimExecutor::new(h);
+    // record [0, 0.5 s), pause over [0.5, 1.5 s), record [1.5, 2 s)
+    assert_eq!(sim.run_for(Duration::from_millis(500)), SimOutcome::Completed);
+    switch.pause();
+    assert_eq!(sim.run_for(Duration::from_secs(1)), SimOutcome::Completed);
+    switch.resume();
+    assert_eq!(sim.run_for(Duration::from_millis(500)), SimOutcome::Completed);
+    let report = rec.finish()?;
+    assert_eq!(report.pauses, 1);
+    assert_eq!(report.total_dropped(), 0);
+    let log = read_messages(&path, ReadLimits::default())?;
+    let servo: Vec<u64> = log.messages_on("/s").map(|m| m.log_time).collect();
+    assert!(!servo.is_empty());
+    assert!(
+        servo.iter().all(|&t| !(500_000_000..1_500_000_000).contains(&t)),
+        "a message from the paused second was recorded"
+    );
+    // 1 kHz: 500 cycles before the pause and 500 after
+    assert_eq!(servo.len(), 1000, "{}", servo.len());
+    // commands and status are paused too
+    for m in &log.messages {
+        assert!(
+            !(500_000_000..1_500_000_000).contains(&m.log_time),
+            "channel {} at {}",
+            m.channel_id,
+            m.log_time
+        );
+    }
+    Ok(())
+}

@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rcs_log::recorder::{DROPS_METADATA, STATS_TOPIC};
+use rcs_log::recorder::{DROPS_METADATA, PAUSES_METADATA, STATS_TOPIC};
 use rcs_log::{
     ChannelKind, ChannelSpec, CheckStatus, Compression, Decimation, DiffOutcome, Payload,
     PushOutcome, ReadLimits, Recorder, RecorderConfig, check, diff, read_messages, recover,
@@ -76,6 +76,47 @@ fn max_hz_decimation_keeps_the_rate() -> anyhow::Result<()> {
     let rep = rec.finish()?;
     assert_eq!(rep.channels[0].written, 100);
     assert_eq!(rep.channels[0].decimated, 900);
+    Ok(())
+}
+
+#[test]
+fn a_paused_recording_has_a_gap_not_drops() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("paused.mcap");
+    let mut cfg = RecorderConfig::default();
+    let c = cfg.add_channel(ChannelSpec::new("/x", ChannelKind::json("n")));
+    let rec = Recorder::start(&path, cfg)?;
+    let switch = rec.pause_switch();
+    let mut outcomes = Vec::new();
+    for i in 0..30u64 {
+        // paused for messages 10..20, and paused twice in a row (one pause counted)
+        if i == 10 {
+            switch.pause();
+            switch.pause();
+        }
+        if i == 20 {
+            switch.resume();
+        }
+        assert_eq!(switch.is_paused(), (10..20).contains(&i));
+        outcomes.push(rec.push(c, i * 1000, Payload::Json(Arc::new(i))));
+    }
+    for (i, o) in outcomes.iter().enumerate() {
+        let want = if (10..20).contains(&i) {
+            PushOutcome::Paused
+        } else {
+            PushOutcome::Queued
+        };
+        assert_eq!(*o, want, "message {i}");
+    }
+    let rep = rec.finish()?;
+    assert_eq!(rep.pauses, 1);
+    let ch = &rep.channels[0];
+    assert_eq!((ch.offered, ch.written, ch.dropped), (20, 20, 0));
+    let log = read_messages(&path, ReadLimits::default())?;
+    let times: Vec<u64> = log.messages_on("/x").map(|m| m.log_time).collect();
+    let want: Vec<u64> = (0..10).chain(20..30).map(|i| i * 1000).collect();
+    assert_eq!(times, want);
+    assert_eq!(log.metadata(PAUSES_METADATA).unwrap()["pauses"], "1");
     Ok(())
 }
 
