@@ -120,6 +120,6 @@ pub use node::{
 pub use observe::{CommandEvent, Observer, StatusEvent, WriteEvent};
 pub use realtime::RtOutcome;
 pub use registry::{Params, Registry};
-pub use rt::{RealTimeExecutor, RunReport, StopHandle};
+pub use rt::{CycleTrace, RealTimeExecutor, RunReport, StopHandle};
 pub use sim::{SimExecutor, SimOutcome};
 pub use time::{HierarchyTime, Level, Period, parse_duration};

@@ -38,7 +38,9 @@
 //! stack and histograms are touched before the first cycle (no first-touch page faults).
 //! When a level is probed ([`RealTimeExecutor::probe`]), every level also publishes when
 //! its cycles start and end (two relaxed stores per cycle), so an overrun record says
-//! what the other levels were doing.
+//! what the other levels were doing. A traced level ([`RealTimeExecutor::trace`]) also
+//! stores every cycle's deadline, late start and execution time in a buffer sized and
+//! touched before the run ([`CycleTrace`]), for splitting a run by what happened when.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -85,6 +87,68 @@ pub struct RunReport {
     /// deadline is this plus a whole number of its level's periods: for periods that are
     /// whole milliseconds, every deadline's own offset.
     pub deadline_phase_us: f64,
+    /// The per-cycle traces of the levels traced ([`RealTimeExecutor::trace`]), lowest
+    /// first.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub traces: Vec<CycleTrace>,
+}
+
+/// Every cycle of one level in a run, in order ([`RealTimeExecutor::trace`]): three
+/// parallel columns, one row per cycle run (skipped cycles have no row).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CycleTrace {
+    /// The level.
+    pub level: Level,
+    /// `CLOCK_MONOTONIC` of each cycle's deadline, ns (the clock of
+    /// [`crate::probe::mono_ns`]).
+    pub deadline_mono_ns: Vec<u64>,
+    /// How late each cycle started after its deadline, ns.
+    pub late_ns: Vec<u64>,
+    /// Each cycle's execution time, ns.
+    pub exec_ns: Vec<u64>,
+    /// Cycles run after the buffer was full, not in the columns.
+    pub untraced: u64,
+}
+
+impl CycleTrace {
+    /// An empty trace with room for `capacity` cycles, its pages touched (so that
+    /// recording a row never faults).
+    fn with_capacity(level: Level, capacity: usize) -> Self {
+        let column = || {
+            let mut v = vec![0u64; capacity];
+            v.clear();
+            v
+        };
+        CycleTrace {
+            level,
+            deadline_mono_ns: column(),
+            late_ns: column(),
+            exec_ns: column(),
+            untraced: 0,
+        }
+    }
+
+    /// Appends one cycle, or counts it as untraced when full (never allocates).
+    #[inline]
+    fn record(&mut self, deadline: u64, late: u64, exec: u64) {
+        if self.late_ns.len() < self.late_ns.capacity() {
+            self.deadline_mono_ns.push(deadline);
+            self.late_ns.push(late);
+            self.exec_ns.push(exec);
+        } else {
+            self.untraced += 1;
+        }
+    }
+
+    /// Cycles in the columns.
+    pub fn len(&self) -> usize {
+        self.late_ns.len()
+    }
+
+    /// `true` when no cycle was traced.
+    pub fn is_empty(&self) -> bool {
+        self.late_ns.is_empty()
+    }
 }
 
 /// Runs a [`Hierarchy`] in real time. See the [module docs](self).
@@ -93,6 +157,8 @@ pub struct RealTimeExecutor {
     stop: StopHandle,
     /// Levels to probe, with the number of overrun records to keep.
     probes: Vec<(Level, usize)>,
+    /// Levels to trace, with the number of cycles to keep.
+    traces: Vec<(Level, usize)>,
 }
 
 impl RealTimeExecutor {
@@ -102,6 +168,7 @@ impl RealTimeExecutor {
             h: hierarchy,
             stop: StopHandle::default(),
             probes: Vec::new(),
+            traces: Vec::new(),
         }
     }
 
@@ -113,6 +180,16 @@ impl RealTimeExecutor {
     pub fn probe(&mut self, level: Level, max_records: usize) -> &mut Self {
         self.probes.retain(|p| p.0 != level);
         self.probes.push((level, max_records));
+        self
+    }
+
+    /// Traces `level` in the next runs: its first `max_cycles` cycles' deadlines, late
+    /// starts and execution times go into [`RunReport::traces`] (a buffer of 24 bytes
+    /// per cycle, allocated and touched before the first cycle; cycles beyond it are
+    /// only counted). Costs three stores per cycle.
+    pub fn trace(&mut self, level: Level, max_cycles: usize) -> &mut Self {
+        self.traces.retain(|t| t.0 != level);
+        self.traces.push((level, max_cycles));
         self
     }
 
@@ -162,6 +239,7 @@ impl RealTimeExecutor {
         let wall = Instant::now();
         let mut spawn_err = None;
         let mut probes = Vec::new();
+        let mut traces = Vec::new();
         std::thread::scope(|s| {
             let mut handles = Vec::new();
             for (index, level) in h.levels.iter_mut().enumerate() {
@@ -177,6 +255,7 @@ impl RealTimeExecutor {
                     activity: &activity,
                     publish: any_probe,
                     probe: self.probes.iter().find(|p| p.0 == lv).map(|p| p.1),
+                    trace: self.traces.iter().find(|t| t.0 == lv).map(|t| t.1),
                 };
                 match std::thread::Builder::new()
                     .name(name)
@@ -191,8 +270,9 @@ impl RealTimeExecutor {
             }
             start.release(handles.len(), &stop);
             for jh in handles {
-                if let Ok(Some(p)) = jh.join() {
-                    probes.push(p.report(&level_ids));
+                if let Ok((p, t)) = jh.join() {
+                    probes.extend(p.map(|p| p.report(&level_ids)));
+                    traces.extend(t);
                 }
             }
         });
@@ -218,6 +298,7 @@ impl RealTimeExecutor {
             deadline_phase_us: (start.t0.load(Ordering::Acquire).wrapping_sub(start_ns)
                 % PHASE_GRID_NS) as f64
                 / 1e3,
+            traces,
         })
     }
 
@@ -464,6 +545,8 @@ struct LevelRun<'a> {
     publish: bool,
     /// Probe this level, keeping this many overrun records.
     probe: Option<usize>,
+    /// Trace this level, keeping this many cycles.
+    trace: Option<usize>,
 }
 
 fn run_level(
@@ -471,7 +554,7 @@ fn run_level(
     run: &LevelRun<'_>,
     shared: &Shared,
     stop: &StopHandle,
-) -> Option<Probe> {
+) -> (Option<Probe>, Option<CycleTrace>) {
     level.realtime.clear();
     if let Some(cpu) = level.thread.cpu {
         level.realtime.push(crate::realtime::pin_to_cpu(cpu));
@@ -504,6 +587,7 @@ fn run_level(
     let mut probe = run
         .probe
         .map(|n| Probe::new(level.level, run.index, spin, n));
+    let mut trace = run.trace.map(|n| CycleTrace::with_capacity(level.level, n));
     let me = &run.activity[run.index];
     let start_ns = run.start_ns;
     let t0 = run.start.check_in();
@@ -538,6 +622,9 @@ fn run_level(
         }
         level.stats.late_start_ns.record(started - deadline);
         level.stats.exec_ns.record(done - started);
+        if let Some(t) = trace.as_mut() {
+            t.record(deadline, started - deadline, done - started);
+        }
         let next_deadline = deadline + period;
         let overran = done > next_deadline;
         if let Some(p) = probe.as_mut() {
@@ -569,7 +656,7 @@ fn run_level(
             });
         }
     }
-    probe
+    (probe, trace)
 }
 
 #[cfg(test)]
@@ -756,5 +843,59 @@ mod tests {
         let d = slow_run(OverrunPolicy::CatchUp, vec![10, 37]);
         let l = &d.levels[0];
         assert_eq!((l.cycles, l.skipped), (40, 0), "{l:?}");
+    }
+
+    #[test]
+    fn a_traced_level_has_one_row_per_cycle_run_up_to_its_capacity() {
+        let build = || {
+            let mut r = Registry::new();
+            r.register("slow", |_p: &crate::Params| {
+                Ok(NodeDecl::sp(SlowAt {
+                    at_ms: vec![10],
+                    slow: Duration::from_millis(6),
+                }))
+            })
+            .unwrap();
+            HierarchyConfig::new("traced")
+                .level(Level::Servo, PeriodSpec::Millis(1.0))
+                .level(Level::Prim, PeriodSpec::Millis(10.0))
+                .node(NodeConfig::kind("slow", "slow", Level::Servo))
+                .build(&r)
+                .unwrap()
+        };
+        let mut rt = RealTimeExecutor::new(build());
+        rt.trace(Level::Servo, 1000);
+        let rep = rt.run_for(Duration::from_millis(40)).unwrap();
+        assert_eq!(rep.traces.len(), 1, "only the traced level");
+        let t = &rep.traces[0];
+        let l = &rep.diagnostics.levels[0];
+        assert_eq!(t.level, Level::Servo);
+        assert_eq!((t.len() as u64, t.untraced), (l.cycles, 0));
+        assert_eq!(t.late_ns.len(), t.exec_ns.len());
+        // deadlines on the 1 ms grid, increasing; the skipped ones have no row
+        for w in t.deadline_mono_ns.windows(2) {
+            let d = w[1] - w[0];
+            assert!(d > 0 && d % 1_000_000 == 0, "{d}");
+        }
+        assert!(t.exec_ns.iter().any(|&e| e >= 6_000_000), "the slow cycle");
+        // the same late starts as the level's histogram
+        let mut h = crate::diag::Histogram::default();
+        for &x in &t.late_ns {
+            h.record(x);
+        }
+        let stats = rt.hierarchy().level_stats(Level::Servo).unwrap();
+        assert_eq!(h.quantile(0.5), stats.late_start_ns.quantile(0.5));
+        assert_eq!(h.quantile(0.99), stats.late_start_ns.quantile(0.99));
+
+        // a full buffer counts the rest
+        let mut rt = RealTimeExecutor::new(build());
+        rt.trace(Level::Servo, 5);
+        let rep = rt.run_for(Duration::from_millis(20)).unwrap();
+        let t = &rep.traces[0];
+        assert_eq!(t.len(), 5);
+        assert_eq!(
+            t.len() as u64 + t.untraced,
+            rep.diagnostics.levels[0].cycles
+        );
     }
 }

@@ -310,11 +310,17 @@ fn pausing_a_hierarchy_recording_leaves_out_what_was_written_meanwhile() -> anyh
     let switch = rec.pause_switch();
     let mut sim = SimExecutor::new(h);
     // record [0, 0.5 s), pause over [0.5, 1.5 s), record [1.5, 2 s)
-    assert_eq!(sim.run_for(Duration::from_millis(500)), SimOutcome::Completed);
+    assert_eq!(
+        sim.run_for(Duration::from_millis(500)),
+        SimOutcome::Completed
+    );
     switch.pause();
     assert_eq!(sim.run_for(Duration::from_secs(1)), SimOutcome::Completed);
     switch.resume();
-    assert_eq!(sim.run_for(Duration::from_millis(500)), SimOutcome::Completed);
+    assert_eq!(
+        sim.run_for(Duration::from_millis(500)),
+        SimOutcome::Completed
+    );
     let report = rec.finish()?;
     assert_eq!(report.pauses, 1);
     assert_eq!(report.total_dropped(), 0);
@@ -322,7 +328,9 @@ fn pausing_a_hierarchy_recording_leaves_out_what_was_written_meanwhile() -> anyh
     let servo: Vec<u64> = log.messages_on("/s").map(|m| m.log_time).collect();
     assert!(!servo.is_empty());
     assert!(
-        servo.iter().all(|&t| !(500_000_000..1_500_000_000).contains(&t)),
+        servo
+            .iter()
+            .all(|&t| !(500_000_000..1_500_000_000).contains(&t)),
         "a message from the paused second was recorded"
     );
     // 1 kHz: 500 cycles before the pause and 500 after
