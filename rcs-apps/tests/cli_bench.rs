@@ -74,3 +74,41 @@ fn bench_cycle_phase_is_checked_and_applied() {
         "{err}"
     );
 }
+
+#[test]
+fn bench_record_paired_splits_one_run_by_window() {
+    let v = bench_json_with(
+        "record",
+        &["--paired", "--window-ms", "40", "--guard-ms", "10"],
+    );
+    let round = &v["per_round"][0];
+    for k in ["recording_late_us", "paused_late_us"] {
+        assert!(round[k]["cycles"].as_u64().unwrap() > 50, "{k}: {round}");
+        assert!(round[k]["p99"].is_number(), "{k}: {round}");
+    }
+    // 0.3 s in 40 ms windows: the guards and the start-up are left out, not counted twice
+    let total = round["servo"]["cycles"].as_u64().unwrap();
+    let split = round["recording_late_us"]["cycles"].as_u64().unwrap()
+        + round["paused_late_us"]["cycles"].as_u64().unwrap()
+        + round["excluded_cycles"].as_u64().unwrap();
+    assert_eq!(split, total, "{round}");
+    assert!(round["pauses"].as_u64().unwrap() >= 2, "{round}");
+    assert!(round["written"].as_u64().unwrap() > 0, "{round}");
+    assert!(v["pooled"]["late_p99_ratio"].as_f64().unwrap() > 0.0, "{v}");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_rcs"))
+        .args([
+            "bench",
+            "record",
+            "--quick",
+            "--paired",
+            "--window-ms",
+            "50",
+        ])
+        .args(["--guard-ms", "50"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--guard-ms 50"), "{err}");
+}

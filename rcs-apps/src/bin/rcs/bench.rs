@@ -75,6 +75,19 @@ pub struct Args {
     /// `free` (wherever the start falls), or microseconds after each millisecond.
     #[arg(long, default_value = "avoid_tick", value_parser = parse_cycle_phase)]
     pub cycle_phase: CyclePhase,
+    /// `record`: instead of separate runs alone and recording, one run per round with
+    /// the recording paused and resumed in windows of `--window-ms` (each pair of
+    /// windows in a random order), the servo's late starts split by window: both
+    /// conditions see the same host-noise episodes.
+    #[arg(long)]
+    pub paired: bool,
+    /// `record --paired`: length of each window, ms.
+    #[arg(long, default_value_t = 500.0)]
+    pub window_ms: f64,
+    /// `record --paired`: cycles this long after each switch belong to neither window
+    /// (the writer drains what was queued before a pause), ms.
+    #[arg(long, default_value_t = 100.0)]
+    pub guard_ms: f64,
 }
 
 /// `--cycle-phase`: `avoid_tick`, `free` or microseconds (0 to below 1000).

@@ -325,25 +325,84 @@ fn probed_run(
     Ok((r, probe))
 }
 
+/// What every run of `rcs bench record` shares: the options, the encoders, the log's
+/// place and the recorder's configuration.
+struct Setup {
+    rt: RtOptions,
+    spin: Duration,
+    secs: f64,
+    dir: std::path::PathBuf,
+    enc: Encoders,
+    options: RecordOptions,
+    config: RecorderConfig,
+    servo_cpu: Option<usize>,
+}
+
+impl Setup {
+    fn of(args: &Args) -> anyhow::Result<Self> {
+        let rt = RtOptions::of(args);
+        let compression: Compression = args
+            .compression
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--compression: {e}"))?;
+        let mut enc = Encoders::with_builtins();
+        enc.custom::<Frame>(ChannelKind::RawImage, encode_frame);
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Ok(Setup {
+            rt,
+            spin: Duration::from_nanos((args.spin_us.max(0.0) * 1e3) as u64),
+            secs: if args.quick { 0.3 } else { args.record_s },
+            dir: args.record_dir.clone().unwrap_or_else(std::env::temp_dir),
+            enc,
+            options: RecordOptions {
+                clock_mode: "real_time".into(),
+                skip_links: true,
+                ..RecordOptions::default()
+            },
+            config: RecorderConfig {
+                compression,
+                queue_capacity: 16384,
+                when_full: WhenFull::Drop,
+                // the writer off the servo's CPU (the servo is pinned to the last one)
+                writer_cpu: (rt.pin && cpus > 1).then_some(0),
+                ..RecorderConfig::default()
+            },
+            servo_cpu: rt.thread(0).cpu,
+        })
+    }
+
+    /// The log of round `round` (deleted after the run).
+    fn log_path(&self, round: u32) -> std::path::PathBuf {
+        self.dir.join(format!(
+            "rcs_bench_record_{}_{round}.mcap",
+            std::process::id()
+        ))
+    }
+}
+
+/// Bytes of camera images the recording wrote.
+fn image_bytes(report: &rcs_log::RecordReport) -> u64 {
+    report
+        .channels
+        .iter()
+        .filter(|c| c.topic == "/camera")
+        .map(|c| c.written * u64::from(W * H))
+        .sum()
+}
+
 /// Runs `rcs bench record`.
 pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
-    let rt = RtOptions::of(args);
-    let spin = Duration::from_nanos((args.spin_us.max(0.0) * 1e3) as u64);
-    let secs = if args.quick { 0.3 } else { args.record_s };
-    let compression: Compression = args
-        .compression
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--compression: {e}"))?;
-    let dir = args.record_dir.clone().unwrap_or_else(std::env::temp_dir);
-    let mut enc = Encoders::with_builtins();
-    enc.custom::<Frame>(ChannelKind::RawImage, encode_frame);
-    let options = RecordOptions {
-        clock_mode: "real_time".into(),
-        skip_links: true,
-        ..RecordOptions::default()
-    };
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let servo_cpu = rt.thread(0).cpu;
+    if args.paired {
+        return run_paired(args);
+    }
+    let setup = Setup::of(args)?;
+    let Setup {
+        rt,
+        spin,
+        secs,
+        servo_cpu,
+        ..
+    } = setup;
     let load_before = load_average();
     let (mut alone, mut recording) = (Vec::new(), Vec::new());
     let (mut p99_ratios, mut p50_ratios) = (Vec::new(), Vec::new());
@@ -361,19 +420,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         realtime = json!({"servo": la.realtime, "memory_lock": a.memory_lock});
 
         let h = servo_hierarchy(spin, rt)?;
-        let path = dir.join(format!(
-            "rcs_bench_record_{}_{round}.mcap",
-            std::process::id()
-        ));
-        let config = RecorderConfig {
-            compression,
-            queue_capacity: 16384,
-            when_full: WhenFull::Drop,
-            // the writer off the servo's CPU (the servo is pinned to the last one)
-            writer_cpu: (rt.pin && cpus > 1).then_some(0),
-            ..RecorderConfig::default()
-        };
-        let rec = HierarchyRecorder::start(&h, &path, config, &enc, &options)?;
+        let path = setup.log_path(round);
+        let rec =
+            HierarchyRecorder::start(&h, &path, setup.config.clone(), &setup.enc, &setup.options)?;
         let mut ex = rt.executor(h);
         let (b, probe_b) = probed_run(&mut ex, secs, servo_cpu)?;
         if let Some(s) = ex.hierarchy().level_stats(Level::Servo) {
@@ -384,12 +433,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         let _ = std::fs::remove_file(&path);
         let report = report?;
         let lb = b.diagnostics.levels[0].clone();
-        let image_bytes = report
-            .channels
-            .iter()
-            .filter(|c| c.topic == "/camera")
-            .map(|c| c.written * u64::from(W * H))
-            .sum::<u64>();
+        let image_bytes = image_bytes(&report);
         let mb_s = |bytes: u64| bytes as f64 / 1e6 / b.wall_time_s;
         p99_ratios.push(lb.late_start_us.p99 / la.late_start_us.p99);
         p50_ratios.push(lb.late_start_us.p50 / la.late_start_us.p50);
@@ -440,4 +484,262 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Late starts of one traced run split by the recording's windows.
+#[derive(Default)]
+struct Split {
+    /// Late starts while recording, ns.
+    on: Histogram,
+    /// Late starts while paused, ns.
+    off: Histogram,
+    /// Cycles in neither: before the first switch or within the guard after one.
+    excluded: u64,
+    /// Cycles while recording, guards included (the time images were recorded).
+    on_with_guards: u64,
+}
+
+/// Splits `trace`'s cycles by the state of the recording at each deadline: `switches`
+/// are `(CLOCK_MONOTONIC ns, recording after the switch)` in time order; a cycle whose
+/// deadline is before the first switch or less than `guard_ns` after the last one is
+/// excluded.
+fn split_by_window(trace: &rcs_core::CycleTrace, switches: &[(u64, bool)], guard_ns: u64) -> Split {
+    let mut split = Split::default();
+    let mut i = 0;
+    for (&deadline, &late) in trace.deadline_mono_ns.iter().zip(&trace.late_ns) {
+        while i < switches.len() && switches[i].0 <= deadline {
+            i += 1;
+        }
+        // switches[i - 1] is the last one at or before the deadline
+        let Some(&(at, on)) = i.checked_sub(1).and_then(|j| switches.get(j)) else {
+            split.excluded += 1;
+            continue;
+        };
+        split.on_with_guards += u64::from(on);
+        if deadline - at < guard_ns {
+            split.excluded += 1;
+        } else if on {
+            split.on.record(late);
+        } else {
+            split.off.record(late);
+        }
+    }
+    split
+}
+
+/// The order of the windows: pairs (on, off) or (off, on), each chosen by a fixed
+/// SplitMix64 sequence, so no periodic disturbance lines up with one condition.
+fn window_order(pairs: usize) -> Vec<bool> {
+    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    let mut out = Vec::with_capacity(2 * pairs);
+    for _ in 0..pairs {
+        x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        let first = (z ^ (z >> 31)) & 1 == 1;
+        out.extend([first, !first]);
+    }
+    out
+}
+
+/// Flips the recording at the starts of the windows, from a normal-priority thread, and
+/// returns when it did each switch.
+fn toggle(
+    switch: rcs_log::PauseSwitch,
+    order: Vec<bool>,
+    window: Duration,
+    stop: Arc<AtomicBool>,
+) -> Vec<(u64, bool)> {
+    let mut log = Vec::with_capacity(order.len());
+    let t0 = mono_ns();
+    for (k, on) in order.into_iter().enumerate() {
+        let at = t0 + k as u64 * window.as_nanos() as u64;
+        while mono_ns() < at {
+            if stop.load(Ordering::Relaxed) {
+                return log;
+            }
+            std::thread::sleep(Duration::from_millis(1).min(window));
+        }
+        if on {
+            switch.resume();
+        } else {
+            switch.pause();
+        }
+        log.push((mono_ns(), on));
+    }
+    log
+}
+
+/// p50, p99, p99.9 and count of a histogram of ns, in us.
+fn late_json(h: &Histogram) -> Value {
+    json!({
+        "cycles": h.count(),
+        "p50": h.quantile(0.5) as f64 * 1e-3,
+        "p99": h.quantile(0.99) as f64 * 1e-3,
+        "p999": h.quantile(0.999) as f64 * 1e-3,
+        "max": h.summary_us().max,
+    })
+}
+
+fn p99_ratio(on: &Histogram, off: &Histogram) -> f64 {
+    on.quantile(0.99) as f64 / off.quantile(0.99).max(1) as f64
+}
+
+/// `rcs bench record --paired`: one run per round, the recording paused and resumed in
+/// windows, the servo's late starts split by window.
+fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
+    let setup = Setup::of(args)?;
+    let window = Duration::from_secs_f64(args.window_ms.max(1.0) * 1e-3);
+    let guard_ns = (args.guard_ms.max(0.0) * 1e6) as u64;
+    anyhow::ensure!(
+        guard_ns < window.as_nanos() as u64,
+        "--guard-ms {} must be shorter than --window-ms {}",
+        args.guard_ms,
+        args.window_ms
+    );
+    let pairs = ((setup.secs / window.as_secs_f64() / 2.0).ceil() as usize).max(1);
+    let load_before = load_average();
+    let (mut pooled_on, mut pooled_off) = (Histogram::default(), Histogram::default());
+    let (mut ratios, mut rounds) = (Vec::new(), Vec::new());
+    for round in 0..args.rounds.max(1) {
+        let h = servo_hierarchy(setup.spin, setup.rt)?;
+        let path = setup.log_path(round);
+        let rec =
+            HierarchyRecorder::start(&h, &path, setup.config.clone(), &setup.enc, &setup.options)?;
+        let switch = rec.pause_switch();
+        // paused until the first window (the start-up belongs to neither)
+        switch.pause();
+        let mut ex = setup.rt.executor(h);
+        ex.trace(Level::Servo, (setup.secs * 1000.0) as usize + 1000);
+        let stop = Arc::new(AtomicBool::new(false));
+        let toggler = {
+            let (switch, stop) = (switch.clone(), Arc::clone(&stop));
+            let order = window_order(pairs);
+            std::thread::Builder::new()
+                .name("bench-toggle".into())
+                .spawn(move || toggle(switch, order, window, stop))?
+        };
+        let (r, probe) = probed_run(&mut ex, setup.secs, setup.servo_cpu)?;
+        stop.store(true, Ordering::Relaxed);
+        let switches = toggler
+            .join()
+            .map_err(|_| anyhow::anyhow!("the window thread panicked"))?;
+        drop(ex);
+        let report = rec.finish();
+        let _ = std::fs::remove_file(&path);
+        let report = report?;
+        let trace = r
+            .traces
+            .first()
+            .ok_or_else(|| anyhow::anyhow!("the servo level was not traced"))?;
+        let split = split_by_window(trace, &switches, guard_ns);
+        pooled_on.merge(&split.on);
+        pooled_off.merge(&split.off);
+        let ratio = p99_ratio(&split.on, &split.off);
+        ratios.push(ratio);
+        // 1 kHz servo: one cycle per ms
+        let on_s = split.on_with_guards as f64 * 1e-3;
+        rounds.push(json!({
+            "recording_late_us": late_json(&split.on),
+            "paused_late_us": late_json(&split.off),
+            "late_p99_ratio": ratio,
+            "excluded_cycles": split.excluded,
+            "untraced_cycles": trace.untraced,
+            "switches": switches.len(),
+            "servo": servo_json(&r.diagnostics.levels[0]),
+            "servo_probe": probe,
+            "deadline_phase_us": r.deadline_phase_us,
+            "image_mb_s_while_recording": image_bytes(&report) as f64 / 1e6 / on_s.max(1e-9),
+            "written": report.total_written(),
+            "dropped": report.total_dropped(),
+            "pauses": report.pauses,
+            "writer_cpu_s": report.writer_cpu_seconds,
+            "writer_pinned": report.writer_pinned,
+        }));
+    }
+    let out = json!({
+        "design": "paired: one run per round, recording paused and resumed in windows",
+        "seconds_per_run": setup.secs,
+        "window_ms": args.window_ms,
+        "guard_ms": args.guard_ms,
+        "rounds": args.rounds.max(1),
+        "compression": args.compression,
+        "servo_spin_us": args.spin_us,
+        "image": format!("{W}x{H} mono8 every 1 ms"),
+        "small_channels": SMALL,
+        "load_average_1min_before": load_before,
+        "load_average_1min_after": load_average(),
+        "cycle_phase": format!("{:?}", setup.rt.cycle_phase),
+        "late_p99_ratio_median": median(ratios),
+        "pooled": {
+            "recording_late_us": late_json(&pooled_on),
+            "paused_late_us": late_json(&pooled_off),
+            "late_p99_ratio": p99_ratio(&pooled_on, &pooled_off),
+        },
+        "per_round": rounds,
+    });
+    if args.json {
+        println!("{out}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trace(deadlines_ms: &[u64], late_ns: &[u64]) -> rcs_core::CycleTrace {
+        rcs_core::CycleTrace {
+            level: Level::Servo,
+            deadline_mono_ns: deadlines_ms.iter().map(|ms| ms * 1_000_000).collect(),
+            late_ns: late_ns.to_vec(),
+            exec_ns: vec![0; late_ns.len()],
+            untraced: 0,
+        }
+    }
+
+    #[test]
+    fn cycles_go_to_the_window_of_their_deadline_minus_the_guards() {
+        // switches: on at 10 ms, off at 20 ms, on at 30 ms; guard 2 ms
+        let sw = [(10_000_000, true), (20_000_000, false), (30_000_000, true)];
+        let ms: Vec<u64> = (5..40).collect();
+        // late start = 1000 ns while on, 10 ns while off, so the split is visible
+        let late: Vec<u64> = ms
+            .iter()
+            .map(|&t| {
+                if (10..20).contains(&t) || t >= 30 {
+                    1000
+                } else {
+                    10
+                }
+            })
+            .collect();
+        let s = split_by_window(&trace(&ms, &late), &sw, 2_000_000);
+        // before 10: 5 excluded; guards 10-11, 20-21, 30-31: 6 excluded
+        assert_eq!(s.excluded, 11);
+        assert_eq!(s.on.count(), 8 + 8);
+        assert_eq!(s.off.count(), 8);
+        assert_eq!(s.on_with_guards, 20);
+        assert_eq!(s.on.summary_us().max, 1.0);
+        assert_eq!(s.off.summary_us().max, 0.01);
+        // a switch exactly at a deadline applies to it
+        let s = split_by_window(&trace(&[10, 15], &[1, 1]), &sw, 0);
+        assert_eq!((s.on.count(), s.off.count(), s.excluded), (2, 0, 0));
+        // no switches: everything excluded
+        let s = split_by_window(&trace(&[1, 2], &[1, 1]), &[], 0);
+        assert_eq!(s.excluded, 2);
+    }
+
+    #[test]
+    fn every_pair_of_windows_has_one_of_each_in_a_mixed_order() {
+        let o = window_order(64);
+        assert_eq!(o.len(), 128);
+        assert!(o.chunks(2).all(|p| p[0] != p[1]));
+        let on_first = o.chunks(2).filter(|p| p[0]).count();
+        assert!((16..=48).contains(&on_first), "{on_first}");
+        assert_eq!(window_order(64), o, "deterministic");
+    }
 }
