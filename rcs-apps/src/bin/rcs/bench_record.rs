@@ -478,10 +478,15 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<ExitCode> {
         "alone": alone,
         "recording": recording,
     });
+    print_json(args, &out)
+}
+
+/// Prints `out` on one line (`--json`) or indented.
+fn print_json(args: &Args, out: &Value) -> anyhow::Result<ExitCode> {
     if args.json {
         println!("{out}");
     } else {
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        println!("{}", serde_json::to_string_pretty(out)?);
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -679,12 +684,7 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
         },
         "per_round": rounds,
     });
-    if args.json {
-        println!("{out}");
-    } else {
-        println!("{}", serde_json::to_string_pretty(&out)?);
-    }
-    Ok(ExitCode::SUCCESS)
+    print_json(args, &out)
 }
 
 #[cfg(test)]
