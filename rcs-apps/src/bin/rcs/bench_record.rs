@@ -548,21 +548,87 @@ fn window_order(pairs: usize) -> Vec<bool> {
     out
 }
 
+/// The interrupt kinds of `/proc/interrupts` counted per window: the ones another
+/// thread of the process can cause on the servo's CPU (TLB shootdowns and function
+/// calls from `munmap` or `mprotect`, rescheduling) and the local timer.
+const IRQ_KINDS: [&str; 4] = ["TLB", "CAL", "RES", "LOC"];
+
+/// Per-CPU counts of [`IRQ_KINDS`] from `/proc/interrupts` (empty where unreadable).
+fn irq_counts(buf: &mut String) -> Vec<Vec<u64>> {
+    use std::io::Read;
+    buf.clear();
+    let ok = std::fs::File::open("/proc/interrupts")
+        .and_then(|mut f| f.read_to_string(buf))
+        .is_ok();
+    let mut out = vec![Vec::new(); IRQ_KINDS.len()];
+    if !ok {
+        return out;
+    }
+    for line in buf.lines() {
+        let mut f = line.split_whitespace();
+        let Some(name) = f.next().and_then(|n| n.strip_suffix(':')) else {
+            continue;
+        };
+        if let Some(i) = IRQ_KINDS.iter().position(|k| *k == name) {
+            out[i] = f.map_while(|x| x.parse().ok()).collect();
+        }
+    }
+    out
+}
+
+/// What the window thread saw: each switch `(mono_ns, recording after it)` and the
+/// interrupt counts at each switch and once more at the end.
+struct Windows {
+    switches: Vec<(u64, bool)>,
+    irqs: Vec<Vec<Vec<u64>>>,
+}
+
+impl Windows {
+    /// Interrupts of each kind on `cpu` per second, summed over the whole windows while
+    /// recording and while paused: `{kind: [recording, paused]}`.
+    fn irq_rates(&self, cpu: usize) -> Value {
+        let mut out = serde_json::Map::new();
+        for (kind, name) in IRQ_KINDS.iter().enumerate() {
+            let (mut n, mut secs) = ([0u64; 2], [0f64; 2]);
+            for (j, &(at, on)) in self.switches.iter().enumerate() {
+                let (Some(a), Some(b)) = (self.irqs.get(j), self.irqs.get(j + 1)) else {
+                    continue;
+                };
+                let count = |c: &Vec<Vec<u64>>| c.get(kind).and_then(|k| k.get(cpu)).copied();
+                let (Some(x), Some(y)) = (count(a), count(b)) else {
+                    continue;
+                };
+                let end = self.switches.get(j + 1).map_or(at, |s| s.0);
+                let c = usize::from(!on);
+                n[c] += y.saturating_sub(x);
+                secs[c] += end.saturating_sub(at) as f64 * 1e-9;
+            }
+            let rate = |c: usize| (secs[c] > 0.0).then(|| n[c] as f64 / secs[c]);
+            out.insert((*name).to_string(), json!([rate(0), rate(1)]));
+        }
+        Value::Object(out)
+    }
+}
+
 /// Flips the recording at the starts of the windows, from a normal-priority thread, and
-/// returns when it did each switch.
+/// returns when it did each switch (the last window ends at `stop`).
 fn toggle(
     switch: rcs_log::PauseSwitch,
     order: Vec<bool>,
     window: Duration,
     stop: Arc<AtomicBool>,
-) -> Vec<(u64, bool)> {
-    let mut log = Vec::with_capacity(order.len());
+) -> Windows {
+    let mut buf = String::with_capacity(1 << 14);
+    let mut w = Windows {
+        switches: Vec::with_capacity(order.len()),
+        irqs: Vec::with_capacity(order.len() + 1),
+    };
     let t0 = mono_ns();
-    for (k, on) in order.into_iter().enumerate() {
+    'windows: for (k, on) in order.into_iter().enumerate() {
         let at = t0 + k as u64 * window.as_nanos() as u64;
         while mono_ns() < at {
             if stop.load(Ordering::Relaxed) {
-                return log;
+                break 'windows;
             }
             std::thread::sleep(Duration::from_millis(1).min(window));
         }
@@ -571,9 +637,16 @@ fn toggle(
         } else {
             switch.pause();
         }
-        log.push((mono_ns(), on));
+        w.switches.push((mono_ns(), on));
+        w.irqs.push(irq_counts(&mut buf));
     }
-    log
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // the end of the last window
+    w.switches.push((mono_ns(), false));
+    w.irqs.push(irq_counts(&mut buf));
+    w
 }
 
 /// p50, p99, p99.9 and count of a histogram of ns, in us.
@@ -627,9 +700,11 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
         };
         let (r, probe) = probed_run(&mut ex, setup.secs, setup.servo_cpu)?;
         stop.store(true, Ordering::Relaxed);
-        let switches = toggler
+        let windows = toggler
             .join()
             .map_err(|_| anyhow::anyhow!("the window thread panicked"))?;
+        // the last entry only ends the last window
+        let switches = &windows.switches[..windows.switches.len().saturating_sub(1)];
         drop(ex);
         let report = rec.finish();
         let _ = std::fs::remove_file(&path);
@@ -638,7 +713,7 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
             .traces
             .first()
             .ok_or_else(|| anyhow::anyhow!("the servo level was not traced"))?;
-        let split = split_by_window(trace, &switches, guard_ns);
+        let split = split_by_window(trace, switches, guard_ns);
         pooled_on.merge(&split.on);
         pooled_off.merge(&split.off);
         let ratio = p99_ratio(&split.on, &split.off);
@@ -652,6 +727,9 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
             "excluded_cycles": split.excluded,
             "untraced_cycles": trace.untraced,
             "switches": switches.len(),
+            "servo_cpu_irq_per_s_recording_paused": setup
+                .servo_cpu
+                .map(|c| windows.irq_rates(c)),
             "servo": servo_json(&r.diagnostics.levels[0]),
             "servo_probe": probe,
             "deadline_phase_us": r.deadline_phase_us,
@@ -731,6 +809,27 @@ mod tests {
         // no switches: everything excluded
         let s = split_by_window(&trace(&[1, 2], &[1, 1]), &[], 0);
         assert_eq!(s.excluded, 2);
+    }
+
+    #[test]
+    fn interrupts_are_rated_per_second_of_each_condition() {
+        // on for 1 s, off for 2 s, on for 1 s; TLB counts on CPU 1 only
+        let s = 1_000_000_000;
+        let irq = |tlb: u64| vec![vec![0, tlb], vec![], vec![], vec![]];
+        let w = Windows {
+            switches: vec![(0, true), (s, false), (3 * s, true), (4 * s, false)],
+            irqs: vec![irq(0), irq(100), irq(120), irq(300)],
+        };
+        let r = w.irq_rates(1);
+        // recording: (100 + 180) / 2 s; paused: 20 / 2 s
+        assert_eq!(r["TLB"], json!([140.0, 10.0]));
+        // a kind /proc/interrupts did not list has no rate
+        assert_eq!(r["CAL"], json!([null, null]));
+        assert_eq!(w.irq_rates(5)["TLB"], json!([null, null]));
+        // this machine's file parses (where there is one)
+        let mut buf = String::new();
+        let c = irq_counts(&mut buf);
+        assert_eq!(c.len(), IRQ_KINDS.len());
     }
 
     #[test]
