@@ -21,7 +21,8 @@
 //! a faster kernel (`camus/band.rs`) takes eight bands of rows as the vector lanes, over
 //! a copy of each frame made once when it arrives that interleaves, per lane, the pixel
 //! entering a patch column with the one leaving it, so the horizontal sums become
-//! running sums too and one u8 difference updates a vertical sum. Where it runs, the
+//! running sums too and one u8 difference updates a vertical sum (in strips of 320
+//! columns, whose column sums stay in L2 cache). Where it runs, the
 //! row kernels' frame ring and buffers are not allocated. A direct-summation reference
 //! checks every fast path in the tests (bit-identical winners and flow).
 //!
@@ -98,6 +99,10 @@ pub const MAX_SUBSAMPLE: usize = 8;
 /// Columns processed together; keeps the per-strip column sums in L1 cache (26 KB for
 /// the default 3x3 search over 10 frames).
 pub const STRIP_WIDTH: usize = 128;
+/// Columns per strip of the band kernel (its column sums live in L2 cache; fewer strips
+/// repeat fewer edge columns).
+#[cfg(target_arch = "x86_64")]
+const BAND_STRIP: usize = 320;
 
 /// Parameters of [`Camus`]; the defaults are the paper's (7x7 template, 3x3 search, 10
 /// frames).
@@ -348,7 +353,7 @@ impl Camus {
                 self.padded_width,
                 self.padded_height,
                 &geo,
-                STRIP_WIDTH,
+                BAND_STRIP,
             );
         }
     }
@@ -496,7 +501,7 @@ impl Camus {
         if kernel == Kernel::Fast && band_usable() {
             let conf = &mut self.confidence;
             self.bands
-                .run(&geo, &ages, (w, h), STRIP_WIDTH, limits, out, conf);
+                .run(&geo, &ages, (w, h), BAND_STRIP, limits, out, conf);
             return;
         }
         let colsum = &mut self.colsum[..];
@@ -861,6 +866,16 @@ mod tests {
         let mut fast = Flow::new(0, 0);
         c.compute(&frames[depth].view(), &past, &mut fast).unwrap();
         let fast_conf = c.confidence().clone();
+        #[cfg(target_arch = "x86_64")]
+        if band_usable() {
+            // The band kernel's SSE4.1 build too (the dispatch picks AVX2 here).
+            c.bands.sse_only = true;
+            let mut other = Flow::new(0, 0);
+            c.run_with(&mut other, 1.0, Kernel::Fast);
+            c.bands.sse_only = false;
+            assert_eq!(fast, other, "{w}x{h} SSE4.1 {:?}", c.params());
+            assert_eq!(&fast_conf, c.confidence(), "{w}x{h} SSE4.1");
+        }
         for kernel in [Kernel::Rows, Kernel::Generic, Kernel::Reference] {
             let mut other = Flow::new(0, 0);
             c.run_with(&mut other, 1.0, kernel);
@@ -950,6 +965,8 @@ mod tests {
             // Several rows per band, so the running sums take rows off.
             (19, 41),
             (140, 26),
+            // More than one strip of the band kernel.
+            (333, 3),
         ];
         for (i, &(w, h)) in sizes.iter().enumerate() {
             compare_kernels(w, h, CamusParams::default(), i as u64);

@@ -231,6 +231,8 @@ pub(super) struct Bands {
     vv: Vec<f32>,
     valid: Vec<u8>,
     conf: Vec<f32>,
+    /// Runs the SSE4.1 build even where the CPU has AVX2 (the tests check both).
+    pub sse_only: bool,
 }
 
 impl Bands {
@@ -267,6 +269,7 @@ impl Bands {
             vv: vec![0.0; n],
             valid: vec![0; n],
             conf: vec![0.0; n],
+            sse_only: false,
         }
     }
 
@@ -332,7 +335,7 @@ impl Bands {
         conf: &mut Image<f32>,
     ) {
         assert!(usable());
-        let avx2 = std::is_x86_feature_detected!("avx2");
+        let avx2 = !self.sse_only && std::is_x86_feature_detected!("avx2");
         let p = g.patch as isize;
         let mut x0 = 0;
         while x0 < w {
@@ -391,7 +394,7 @@ impl Bands {
         unsafe {
             self.row::<SIDE, N>(g, ages, i, x0, sw);
             if i >= 0 {
-                self.estimate::<SIDE, N>(sw, lim);
+                self.estimate::<SIDE, N, false>(sw, lim);
             }
         }
     }
@@ -414,7 +417,7 @@ impl Bands {
         unsafe {
             self.row::<SIDE, N>(g, ages, i, x0, sw);
             if i >= 0 {
-                self.estimate::<SIDE, N>(sw, lim);
+                self.estimate::<SIDE, N, true>(sw, lim);
             }
         }
     }
@@ -585,24 +588,25 @@ impl Bands {
     }
     /// The flow of the `sw` columns of the winners (`u`, `vv`, `valid`, `conf`, index
     /// `x * L + lane`): [`GridFit`](super::GridFit) with vector selects, 4 lanes of f32
-    /// at a time, the same values as `estimate::estimate_row` (exact integers, one
+    /// at a time (`WIDE`: all 8 in one AVX vector, halving the latency-bound chain per
+    /// column), the same values as `estimate::estimate_row` (exact integers, one
     /// rounding per division).
     ///
     /// # Safety
-    /// The CPU must support SSE4.1; only called from functions enabling it.
+    /// The CPU must support SSE4.1 (`WIDE`: AVX2); only called from functions enabling
+    /// it.
     #[inline(always)]
-    unsafe fn estimate<const SIDE: usize, const N: usize>(&mut self, sw: usize, lim: Limits) {
+    unsafe fn estimate<const SIDE: usize, const N: usize, const WIDE: bool>(
+        &mut self,
+        sw: usize,
+        lim: Limits,
+    ) {
         assert!(N == SIDE * SIDE && self.win.len() >= sw * (N + 2) * L);
         assert!(self.u.len() >= sw * L && self.vv.len() >= sw * L);
         assert!(self.conf.len() >= sw * L && self.valid.len() >= sw * L);
         // SAFETY: all accesses are below the lengths asserted above.
         unsafe {
             let ld = |q: *const u16| _mm_loadu_si128(q.cast());
-            let n = _mm_set1_ps(N as f32);
-            let zero = _mm_setzero_ps();
-            let max_sad = _mm_set1_ps(lim.max_sad);
-            let min_conf = _mm_set1_ps(lim.min_conf);
-            let scale = _mm_set1_ps(lim.scale);
             for x in 0..sw {
                 let w = self.win.as_ptr().add(x * (N + 2) * L);
                 let delay = ld(w.add(L));
@@ -628,37 +632,42 @@ impl Bands {
                     sum_lo = _mm_add_epi32(sum_lo, _mm_unpacklo_epi16(v, zi));
                     sum_hi = _mm_add_epi32(sum_hi, _mm_unpackhi_epi16(v, zi));
                 }
-                let mut oks = [_mm_setzero_ps(); 2];
-                for (half, ok_out) in oks.iter_mut().enumerate() {
-                    // u16 lanes `4 half ..` as exact f32.
-                    let f = |v: __m128i| {
-                        let v = if half == 0 {
-                            _mm_unpacklo_epi16(v, zi)
-                        } else {
-                            _mm_unpackhi_epi16(v, zi)
+                let o = x * L;
+                let oks = if WIDE {
+                    // The 8 lanes at once (AVX2).
+                    let f = |v: __m128i| _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(v));
+                    let s = _mm256_cvtepi32_ps(_mm256_set_m128i(sum_hi, sum_lo));
+                    let fxf: [__m256; SIDE] = std::array::from_fn(|i| f(fx[i]));
+                    let fyf: [__m256; SIDE] = std::array::from_fn(|i| f(fy[i]));
+                    let [u, v, cf, ok] = fit::<__m256, SIDE>(&fxf, &fyf, s, f(delay), lim);
+                    _mm256_storeu_ps(self.u.as_mut_ptr().add(o), u);
+                    _mm256_storeu_ps(self.vv.as_mut_ptr().add(o), v);
+                    _mm256_storeu_ps(self.conf.as_mut_ptr().add(o), cf);
+                    [_mm256_castps256_ps128(ok), _mm256_extractf128_ps::<1>(ok)]
+                } else {
+                    let mut oks = [_mm_setzero_ps(); 2];
+                    for (half, ok_out) in oks.iter_mut().enumerate() {
+                        // u16 lanes `4 half ..` as exact f32.
+                        let f = |v: __m128i| {
+                            let v = if half == 0 {
+                                _mm_unpacklo_epi16(v, zi)
+                            } else {
+                                _mm_unpackhi_epi16(v, zi)
+                            };
+                            _mm_cvtepi32_ps(v)
                         };
-                        _mm_cvtepi32_ps(v)
-                    };
-                    let s = _mm_cvtepi32_ps(if half == 0 { sum_lo } else { sum_hi });
-                    let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
-                    let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
-                    let (mx, my) = (minimum_sse(&fxf), minimum_sse(&fyf));
-                    // The best SAD (the smallest of either profile).
-                    let best = mx[0];
-                    let (nx, qx) = axis_sse::<SIDE>(&fxf, mx, share_sse::<SIDE>(my));
-                    let (ny, qy) = axis_sse::<SIDE>(&fyf, my, share_sse::<SIDE>(mx));
-                    let cf = _mm_div_ps(_mm_sub_ps(s, _mm_mul_ps(n, best)), s);
-                    let cf = _mm_and_ps(cf, _mm_cmpgt_ps(s, zero));
-                    let ok = _mm_and_ps(_mm_cmpngt_ps(best, max_sad), _mm_cmpnlt_ps(cf, min_conf));
-                    let k = f(delay);
-                    let u = _mm_div_ps(_mm_mul_ps(nx, scale), _mm_mul_ps(qx, k));
-                    let v = _mm_div_ps(_mm_mul_ps(ny, scale), _mm_mul_ps(qy, k));
-                    let o = x * L + 4 * half;
-                    _mm_storeu_ps(self.u.as_mut_ptr().add(o), _mm_and_ps(u, ok));
-                    _mm_storeu_ps(self.vv.as_mut_ptr().add(o), _mm_and_ps(v, ok));
-                    _mm_storeu_ps(self.conf.as_mut_ptr().add(o), cf);
-                    *ok_out = ok;
-                }
+                        let s = _mm_cvtepi32_ps(if half == 0 { sum_lo } else { sum_hi });
+                        let fxf: [__m128; SIDE] = std::array::from_fn(|i| f(fx[i]));
+                        let fyf: [__m128; SIDE] = std::array::from_fn(|i| f(fy[i]));
+                        let [u, v, cf, ok] = fit::<__m128, SIDE>(&fxf, &fyf, s, f(delay), lim);
+                        let o = o + 4 * half;
+                        _mm_storeu_ps(self.u.as_mut_ptr().add(o), u);
+                        _mm_storeu_ps(self.vv.as_mut_ptr().add(o), v);
+                        _mm_storeu_ps(self.conf.as_mut_ptr().add(o), cf);
+                        *ok_out = ok;
+                    }
+                    oks
+                };
                 // The 8 masks (all ones or zero) as bytes 1 or 0.
                 let okw = _mm_packs_epi32(_mm_castps_si128(oks[0]), _mm_castps_si128(oks[1]));
                 let okb = _mm_and_si128(_mm_packs_epi16(okw, okw), _mm_set1_epi8(1));
@@ -668,99 +677,257 @@ impl Bands {
     }
 }
 
-/// `estimate::minimum` on 4 lanes: the minimum of profile `f`, its index (as f32) and
-/// the samples either side of it.
+/// The f32 vector operations of the sub-pixel fit, for 4 lanes (`__m128`, SSE4.1) and
+/// 8 lanes (`__m256`, AVX): the same IEEE operations in either width, so the fit gives
+/// the same values.
 ///
 /// # Safety
-/// The CPU must support SSE4.1; only called from functions enabling it.
+/// Every method needs SSE4.1 (`__m128`) or AVX (`__m256`); only called from functions
+/// enabling it.
+trait Lanes: Copy {
+    unsafe fn splat(x: f32) -> Self;
+    unsafe fn add(self, b: Self) -> Self;
+    unsafe fn sub(self, b: Self) -> Self;
+    unsafe fn mul(self, b: Self) -> Self;
+    unsafe fn div(self, b: Self) -> Self;
+    unsafe fn min(self, b: Self) -> Self;
+    unsafe fn max(self, b: Self) -> Self;
+    unsafe fn and(self, b: Self) -> Self;
+    /// `!self & b`.
+    unsafe fn andnot(self, b: Self) -> Self;
+    unsafe fn or(self, b: Self) -> Self;
+    unsafe fn lt(self, b: Self) -> Self;
+    unsafe fn gt(self, b: Self) -> Self;
+    unsafe fn ge(self, b: Self) -> Self;
+    unsafe fn eq(self, b: Self) -> Self;
+    /// `!(self > b)` (true where unordered).
+    unsafe fn ngt(self, b: Self) -> Self;
+    /// `!(self < b)` (true where unordered).
+    unsafe fn nlt(self, b: Self) -> Self;
+    /// `b` where `mask`, else `self`.
+    unsafe fn blend(self, b: Self, mask: Self) -> Self;
+}
+
+macro_rules! lanes_impl {
+    ($t:ty, $set1:ident, $add:ident, $sub:ident, $mul:ident, $div:ident,
+     $min:ident, $max:ident, $and:ident, $andnot:ident, $or:ident, $blendv:ident,
+     $lt:expr, $gt:expr, $ge:expr, $eq:expr, $ngt:expr, $nlt:expr) => {
+        impl Lanes for $t {
+            #[inline(always)]
+            unsafe fn splat(x: f32) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $set1(x) }
+            }
+            lanes_impl!(@bin $add add, $sub sub, $mul mul, $div div, $min min, $max max,
+                $and and, $andnot andnot, $or or);
+            #[inline(always)]
+            unsafe fn lt(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $lt(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn gt(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $gt(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn ge(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $ge(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn eq(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $eq(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn ngt(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $ngt(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn nlt(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $nlt(self, b) }
+            }
+            #[inline(always)]
+            unsafe fn blend(self, b: Self, mask: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $blendv(self, b, mask) }
+            }
+        }
+    };
+    (@bin $($f:ident $name:ident),*) => {
+        $(
+            #[inline(always)]
+            unsafe fn $name(self, b: Self) -> Self {
+                // SAFETY: as the trait's.
+                unsafe { $f(self, b) }
+            }
+        )*
+    };
+}
+
+lanes_impl!(
+    __m128,
+    _mm_set1_ps,
+    _mm_add_ps,
+    _mm_sub_ps,
+    _mm_mul_ps,
+    _mm_div_ps,
+    _mm_min_ps,
+    _mm_max_ps,
+    _mm_and_ps,
+    _mm_andnot_ps,
+    _mm_or_ps,
+    _mm_blendv_ps,
+    _mm_cmplt_ps,
+    _mm_cmpgt_ps,
+    _mm_cmpge_ps,
+    _mm_cmpeq_ps,
+    _mm_cmpngt_ps,
+    _mm_cmpnlt_ps
+);
+lanes_impl!(
+    __m256,
+    _mm256_set1_ps,
+    _mm256_add_ps,
+    _mm256_sub_ps,
+    _mm256_mul_ps,
+    _mm256_div_ps,
+    _mm256_min_ps,
+    _mm256_max_ps,
+    _mm256_and_ps,
+    _mm256_andnot_ps,
+    _mm256_or_ps,
+    _mm256_blendv_ps,
+    _mm256_cmp_ps::<_CMP_LT_OS>,
+    |a, b| _mm256_cmp_ps::<_CMP_LT_OS>(b, a),
+    |a, b| _mm256_cmp_ps::<_CMP_LE_OS>(b, a),
+    _mm256_cmp_ps::<_CMP_EQ_OQ>,
+    |a, b| _mm256_cmp_ps::<_CMP_NLT_US>(b, a),
+    _mm256_cmp_ps::<_CMP_NLT_US>
+);
+
+/// The fit of one vector of lanes from the profiles `fx`, `fy` (the column and row
+/// minima of the grid), the grid sums `s` and the delays `k`: `[u, v, confidence, ok]`
+/// (`u`, `v` zero where not `ok`), as `estimate::estimate_row`.
+///
+/// # Safety
+/// As [`Lanes`].
 #[inline(always)]
-unsafe fn minimum_sse<const SIDE: usize>(f: &[__m128; SIDE]) -> [__m128; 4] {
-    // SAFETY: register-only SSE4.1 operations.
+unsafe fn fit<F: Lanes, const SIDE: usize>(
+    fxf: &[F; SIDE],
+    fyf: &[F; SIDE],
+    s: F,
+    k: F,
+    lim: Limits,
+) -> [F; 4] {
+    // SAFETY: as this function's.
+    unsafe {
+        let (mx, my) = (minimum(fxf), minimum(fyf));
+        // The best SAD (the smallest of either profile).
+        let best = mx[0];
+        let (nx, qx) = axis::<F, SIDE>(fxf, mx, share::<F, SIDE>(my));
+        let (ny, qy) = axis::<F, SIDE>(fyf, my, share::<F, SIDE>(mx));
+        let n = F::splat((SIDE * SIDE) as f32);
+        let zero = F::splat(0.0);
+        let cf = s.sub(n.mul(best)).div(s);
+        let cf = cf.and(s.gt(zero));
+        let ok = best
+            .ngt(F::splat(lim.max_sad))
+            .and(cf.nlt(F::splat(lim.min_conf)));
+        let scale = F::splat(lim.scale);
+        let u = nx.mul(scale).div(qx.mul(k));
+        let v = ny.mul(scale).div(qy.mul(k));
+        [u.and(ok), v.and(ok), cf, ok]
+    }
+}
+
+/// `estimate::minimum` on a vector of lanes: the minimum of profile `f`, its index (as
+/// f32) and the samples either side of it.
+///
+/// # Safety
+/// As [`Lanes`].
+#[inline(always)]
+unsafe fn minimum<F: Lanes, const SIDE: usize>(f: &[F; SIDE]) -> [F; 4] {
+    // SAFETY: as this function's.
     unsafe {
         let mut s0 = f[0];
-        let mut w = _mm_setzero_ps();
+        let mut w = F::splat(0.0);
         for (i, &fi) in f.iter().enumerate().skip(1) {
-            let lt = _mm_cmplt_ps(fi, s0);
-            s0 = _mm_blendv_ps(s0, fi, lt);
-            w = _mm_blendv_ps(w, _mm_set1_ps(i as f32), lt);
+            let lt = fi.lt(s0);
+            s0 = s0.blend(fi, lt);
+            w = w.blend(F::splat(i as f32), lt);
         }
         let (mut minus, mut plus) = (f[0], f[SIDE - 1]);
         for i in 1..SIDE - 1 {
-            let eq = _mm_cmpeq_ps(w, _mm_set1_ps(i as f32));
-            minus = _mm_blendv_ps(minus, f[i - 1], eq);
-            plus = _mm_blendv_ps(plus, f[i + 1], eq);
+            let eq = w.eq(F::splat(i as f32));
+            minus = minus.blend(f[i - 1], eq);
+            plus = plus.blend(f[i + 1], eq);
         }
         [s0, w, minus, plus]
     }
 }
 
-/// The share of an axis in the other axis's SADs, from its [`minimum_sse`]:
+/// The share of an axis in the other axis's SADs, from its [`minimum`]:
 /// `|minus - plus| / 2`, at most the minimum, where the minimum is inside the grid;
 /// else zero (`GridFit::floor`).
 ///
 /// # Safety
-/// The CPU must support SSE4.1; only called from functions enabling it.
+/// As [`Lanes`].
 #[inline(always)]
-unsafe fn share_sse<const SIDE: usize>([o0, ow, ominus, oplus]: [__m128; 4]) -> __m128 {
-    // SAFETY: register-only SSE4.1 operations.
+unsafe fn share<F: Lanes, const SIDE: usize>([o0, ow, ominus, oplus]: [F; 4]) -> F {
+    // SAFETY: as this function's.
     unsafe {
-        let sign = _mm_set1_ps(-0.0);
-        let half_diff = _mm_mul_ps(
-            _mm_set1_ps(0.5),
-            _mm_andnot_ps(sign, _mm_sub_ps(ominus, oplus)),
-        );
-        let inside = _mm_and_ps(
-            _mm_cmpgt_ps(ow, _mm_setzero_ps()),
-            _mm_cmplt_ps(ow, _mm_set1_ps((SIDE - 1) as f32)),
-        );
-        _mm_and_ps(_mm_min_ps(half_diff, o0), inside)
+        let sign = F::splat(-0.0);
+        let half_diff = F::splat(0.5).mul(sign.andnot(ominus.sub(oplus)));
+        let inside = ow.gt(F::splat(0.0)).and(ow.lt(F::splat((SIDE - 1) as f32)));
+        half_diff.min(o0).and(inside)
     }
 }
 
-/// `estimate::axis` on 4 lanes: the sub-pixel position of the minimum of profile `f`
-/// (its [`minimum_sse`]; `fl`: the other axis's [`share_sse`]) as `(numerator,
+/// `estimate::axis` on a vector of lanes: the sub-pixel position of the minimum of
+/// profile `f` (its [`minimum`]; `fl`: the other axis's [`share`]) as `(numerator,
 /// denominator)`.
 ///
 /// # Safety
-/// The CPU must support SSE4.1; only called from functions enabling it.
+/// As [`Lanes`].
 #[inline(always)]
-unsafe fn axis_sse<const SIDE: usize>(
-    f: &[__m128; SIDE],
-    [s0, w, minus, plus]: [__m128; 4],
-    fl: __m128,
-) -> (__m128, __m128) {
-    // SAFETY: register-only SSE4.1 operations.
+unsafe fn axis<F: Lanes, const SIDE: usize>(
+    f: &[F; SIDE],
+    [s0, w, minus, plus]: [F; 4],
+    fl: F,
+) -> (F, F) {
+    // SAFETY: as this function's.
     unsafe {
-        let zero = _mm_setzero_ps();
-        let one = _mm_set1_ps(1.0);
-        let d = _mm_sub_ps(w, _mm_set1_ps((SIDE / 2) as f32));
-        let pos = _mm_cmpgt_ps(s0, zero);
-        let den_in = _mm_mul_ps(_mm_set1_ps(2.0), _mm_sub_ps(_mm_max_ps(minus, plus), s0));
-        let ok_in = _mm_and_ps(pos, _mm_cmpgt_ps(den_in, zero));
-        let num_in = _mm_sub_ps(minus, plus);
-        let left = _mm_cmpeq_ps(w, zero);
-        let dir = _mm_blendv_ps(one, _mm_set1_ps(-1.0), left);
-        let inner = _mm_blendv_ps(f[SIDE - 2], f[1], left);
-        let far = _mm_blendv_ps(f[SIDE - 3], f[2], left);
-        let slope = _mm_sub_ps(far, inner);
-        let beyond = _mm_and_ps(
-            _mm_cmpgt_ps(slope, zero),
-            _mm_cmpge_ps(_mm_sub_ps(inner, s0), slope),
-        );
-        let e0 = _mm_sub_ps(s0, fl);
-        let ok_edge = _mm_and_ps(_mm_cmpgt_ps(e0, zero), _mm_cmpgt_ps(inner, s0));
-        let ds0 = _mm_mul_ps(dir, e0);
-        let num_edge = _mm_blendv_ps(_mm_sub_ps(zero, ds0), ds0, beyond);
-        let short = _mm_sub_ps(_mm_add_ps(inner, e0), fl);
-        let den_edge = _mm_blendv_ps(short, _mm_sub_ps(inner, s0), beyond);
-        let edge = _mm_or_ps(left, _mm_cmpeq_ps(w, _mm_set1_ps((SIDE - 1) as f32)));
-        let num = _mm_blendv_ps(num_in, num_edge, edge);
-        let den = _mm_blendv_ps(den_in, den_edge, edge);
-        let ok = _mm_blendv_ps(ok_in, ok_edge, edge);
-        let num = _mm_and_ps(num, ok);
-        let den = _mm_blendv_ps(one, den, ok);
-        let half = _mm_mul_ps(_mm_set1_ps(0.5), den);
-        let num = _mm_min_ps(_mm_max_ps(num, _mm_sub_ps(zero, half)), half);
-        (_mm_add_ps(_mm_mul_ps(d, den), num), den)
+        let zero = F::splat(0.0);
+        let one = F::splat(1.0);
+        let d = w.sub(F::splat((SIDE / 2) as f32));
+        let pos = s0.gt(zero);
+        let den_in = F::splat(2.0).mul(minus.max(plus).sub(s0));
+        let ok_in = pos.and(den_in.gt(zero));
+        let num_in = minus.sub(plus);
+        let left = w.eq(zero);
+        let dir = one.blend(F::splat(-1.0), left);
+        let inner = f[SIDE - 2].blend(f[1], left);
+        let far = f[SIDE - 3].blend(f[2], left);
+        let slope = far.sub(inner);
+        let beyond = slope.gt(zero).and(inner.sub(s0).ge(slope));
+        let e0 = s0.sub(fl);
+        let ok_edge = e0.gt(zero).and(inner.gt(s0));
+        let ds0 = dir.mul(e0);
+        let num_edge = zero.sub(ds0).blend(ds0, beyond);
+        let short = inner.add(e0).sub(fl);
+        let den_edge = short.blend(inner.sub(s0), beyond);
+        let edge = left.or(w.eq(F::splat((SIDE - 1) as f32)));
+        let num = num_in.blend(num_edge, edge);
+        let den = den_in.blend(den_edge, edge);
+        let ok = ok_in.blend(ok_edge, edge);
+        let num = num.and(ok);
+        let den = one.blend(den, ok);
+        let half = F::splat(0.5).mul(den);
+        let num = num.max(zero.sub(half)).min(half);
+        (d.mul(den).add(num), den)
     }
 }
