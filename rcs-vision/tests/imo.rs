@@ -607,33 +607,107 @@ fn outdoor_vehicles_are_found() {
     assert!(s.f1() >= 0.6, "{s:?}");
 }
 
-/// Error classes of the detector on the tuned (odd) seeds: each missed truth vehicle
-/// and each false detection by its cause.
+/// The image motion (full-resolution pixels per frame) vehicle `id` makes in frame
+/// `k` by its own motion: its centre now against where it was a frame ago, both seen by
+/// the current camera.
+fn own_motion_px(scene: &rcs_vision::outdoor::OutdoorScene, k: usize, id: usize) -> f64 {
+    let (Some(now), Some(before)) = (
+        scene.vehicles(k).nth(id),
+        scene.vehicles(k.saturating_sub(1)).nth(id),
+    ) else {
+        return 0.0;
+    };
+    let cam = scene.camera(k);
+    let z = now.size_m[2] / 2.0;
+    match (
+        cam.project(&[now.position[0], now.position[1], z]),
+        cam.project(&[before.position[0], before.position[1], z]),
+    ) {
+        (Some(a), Some(b)) => (a.0 - b.0).hypot(a.1 - b.1),
+        _ => 0.0,
+    }
+}
+
+/// Greedy one-to-one matching at IoU >= 0.5 as [`match_boxes`] does: which detections
+/// and which truth boxes are matched.
+fn one_to_one(dets: &[PixelBox], truth: &[PixelBox]) -> (Vec<bool>, Vec<bool>) {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, d) in dets.iter().enumerate() {
+        for (j, t) in truth.iter().enumerate() {
+            if d.iou(t) >= 0.5 {
+                pairs.push((d.iou(t), i, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (mut md, mut mt) = (vec![false; dets.len()], vec![false; truth.len()]);
+    for (_, i, j) in pairs {
+        if !md[i] && !mt[j] {
+            md[i] = true;
+            mt[j] = true;
+        }
+    }
+    assert_eq!(
+        md.iter().filter(|&&m| m).count(),
+        match_boxes(dets, truth, 0.5)
+    );
+    (md, mt)
+}
+
+/// The classes of errors of [`outdoor_error_classes`].
+const MISS_CLASSES: [&str; 7] = [
+    "not detected (no overlapping detection)",
+    "merged, hidden behind the other (occluded)",
+    "merged, both visible (not occluded)",
+    "box too big, IoU 0.3-0.5",
+    "box too small, IoU 0.3-0.5",
+    "fragment (best IoU < 0.3, smaller)",
+    "other (IoU < 0.3, larger or misplaced)",
+];
+const FALSE_CLASSES: [&str; 3] = [
+    "near the horizon, on no vehicle",
+    "below the horizon, on no vehicle",
+    "second detection on a found vehicle",
+];
+
+/// Error classes of the detector on generated outdoor sequences, with the F1 each class
+/// costs: every missed truth vehicle by what the detections near it do, each false
+/// detection that overlaps a missed vehicle charged to that vehicle's class, the others
+/// by where they are; the misses also by occlusion (visible box under half the box the
+/// vehicle would cover unhidden, and under 40 visible pixels) and by own motion (under
+/// 0.5 px per frame). "F1 if fixed" is the half's F1 with the class's misses found and
+/// its false detections gone.
 /// `cargo test -p rcs-vision --release --test imo -- --ignored --nocapture outdoor_error_classes`
+/// (`RCS_IMO_SEEDS`: `even`, `odd`, `all`, the default, or a list such as `5,11`).
 #[test]
-#[ignore = "diagnostic, about 10 s"]
+#[ignore = "diagnostic, about 60 s"]
 fn outdoor_error_classes() {
     let params = params_from_env();
     let ignore_occluded = std::env::var("RCS_IMO_OCCLUDED").is_ok_and(|v| v == "ignore");
-    // `RCS_IMO_SEEDS`: `even`, `odd` (the default) or a list such as `5,11`.
     let seeds: Vec<u64> = match std::env::var("RCS_IMO_SEEDS").as_deref() {
         Ok("even") => (2..=20).step_by(2).collect(),
+        Ok("odd") => (1..=20).step_by(2).collect(),
         Ok(list) if list.split(',').all(|s| s.parse::<u64>().is_ok()) => {
             list.split(',').filter_map(|s| s.parse().ok()).collect()
         }
-        _ => (1..=20).step_by(2).collect(),
+        _ => (1..=20).collect(),
     };
-    // Misses: not detected, fragment (overlapping detections all smaller than half
-    // the truth), too big (the overlapping detection holds the truth but IoU < 0.5),
-    // merged (a detection overlapping two truth vehicles), other (misplaced, wrong
-    // shape). False detections: on no vehicle (above / below the horizon row), on a
-    // vehicle but not matched.
-    let mut miss = [0usize; 5];
-    let mut fals = [0usize; 3];
-    let mut tp = 0;
-    let mut truth_overlap = 0;
-    let mut ratios: Vec<(f64, f64)> = Vec::new();
+    // Per half (odd: tuned, even: held out).
+    #[derive(Default, Clone, Copy)]
+    struct Table {
+        tp: usize,
+        fp: usize,
+        miss: [usize; 7],
+        miss_fp: [usize; 7],
+        occluded: [usize; 7],
+        sliver: [usize; 7],
+        slow: [usize; 7],
+        fals: [usize; 3],
+        iou_hist: [usize; 5],
+    }
+    let mut tables = [Table::default(); 2];
     for seed in seeds {
+        let t = &mut tables[(seed % 2 == 0) as usize];
         let scene = outdoor_scene(seed);
         let mut det = ImoDetector::new(params.clone()).unwrap();
         let mut out = ImoDetections::new();
@@ -643,111 +717,176 @@ fn outdoor_error_classes() {
             if k < 4 {
                 continue;
             }
+            let objs: Vec<_> = scene
+                .truth_objects(&labels.view())
+                .into_iter()
+                .filter(|o| o.area >= MIN_TRUTH_AREA)
+                .collect();
             let (big, small) = outdoor_truth(&scene, k, &labels, ignore_occluded);
             let dets = scored_detections(&out, &small);
+            // The truth objects behind `big`, in the same order.
+            let info: Vec<_> = big
+                .iter()
+                .map(|b| {
+                    objs.iter()
+                        .find(|o| (o.x0, o.y0, o.x1, o.y1) == (b.x0, b.y0, b.x1, b.y1))
+                        .copied()
+                })
+                .collect();
             // The horizon row of the unshaken camera (pitched down 4 degrees).
             let cam = scene.camera(k);
             let hor = cam.intrinsics.cy - cam.intrinsics.focal_px * 4f64.to_radians().tan();
-            let matched_t: Vec<bool> = big
-                .iter()
-                .map(|t| dets.iter().any(|d| d.iou(t) >= 0.5))
-                .collect();
-            tp += matched_t.iter().filter(|&&m| m).count();
-            for (i, a) in big.iter().enumerate() {
-                for b in &big[i + 1..] {
-                    if a.iou(b) > 0.0 {
-                        truth_overlap += 1;
-                    }
-                }
-            }
+            let (matched_d, matched_t) = one_to_one(&dets, &big);
+            t.tp += matched_t.iter().filter(|&&m| m).count();
             if std::env::var("RCS_IMO_DUMP").is_ok_and(|v| v == format!("{seed}:{k}")) {
-                dump_pgm("/tmp/imo3_frame.pgm", f.width(), f.height(), f.as_slice());
-                let ev = det.evidence();
-                let (w, h) = ev.size();
-                let px: Vec<u8> = (0..h)
-                    .flat_map(|y| {
-                        ev.row(y)
-                            .iter()
-                            .map(|&e| (e * 400.0).min(255.0) as u8)
-                            .collect::<Vec<_>>()
-                    })
-                    .collect();
-                dump_pgm("/tmp/imo3_ev.pgm", w, h, &px);
-                dump_pgm(
-                    "/tmp/imo3_mask.pgm",
-                    f.width(),
-                    f.height(),
-                    out.mask.as_slice(),
-                );
-                let lab: Vec<u8> = labels.as_slice().iter().map(|&l| l * 80).collect();
-                dump_pgm("/tmp/imo3_truth.pgm", f.width(), f.height(), &lab);
+                dump_frame(&f, &labels, &det, &out);
             }
             if std::env::var("RCS_IMO_VERBOSE").is_ok() {
-                println!("seed {seed} frame {k}: truth {big:?}\n   dets {dets:?}");
+                let own: Vec<String> = info
+                    .iter()
+                    .map(|o| {
+                        o.map_or("?".into(), |o| {
+                            let u = unoccluded_box(&scene, k, o.id).map_or(0, |u| u.area());
+                            format!(
+                                "id {} area {} unhidden {u} own {:.2}",
+                                o.id,
+                                o.area,
+                                own_motion_px(&scene, k, o.id)
+                            )
+                        })
+                    })
+                    .collect();
+                println!("seed {seed} frame {k}: truth {big:?} {own:?}\n   dets {dets:?}");
             }
-            for (t, &m) in big.iter().zip(&matched_t) {
-                let over: Vec<&PixelBox> = dets.iter().filter(|d| d.iou(t) > 0.0).collect();
-                for d in &over {
-                    let dh = (d.y1 + 1 - d.y0) as f64 / (t.y1 + 1 - t.y0) as f64;
-                    let dw = (d.x1 + 1 - d.x0) as f64 / (t.x1 + 1 - t.x0) as f64;
-                    ratios.push((dw, dh));
-                }
+            let mut class_of = vec![usize::MAX; big.len()];
+            for (ti, (tb, &m)) in big.iter().zip(&matched_t).enumerate() {
                 if m {
                     continue;
                 }
-                let class = if over.is_empty() {
-                    0
-                } else if over
-                    .iter()
-                    .any(|d| big.iter().filter(|t2| d.iou(t2) > 0.0).count() > 1)
-                {
-                    3
-                } else if over.iter().all(|d| d.area() * 2 < t.area()) {
-                    1
-                } else if over.iter().any(|d| d.area() > t.area()) {
-                    2
-                } else {
-                    4
+                let over: Vec<&PixelBox> = dets.iter().filter(|d| d.iou(tb) > 0.0).collect();
+                let best = over.iter().map(|d| d.iou(tb)).fold(0.0, f64::max);
+                let covers_other = |d: &PixelBox| {
+                    big.iter().enumerate().any(|(j, o)| {
+                        j != ti && {
+                            let x0 = d.x0.max(o.x0);
+                            let x1 = d.x1.min(o.x1);
+                            let y0 = d.y0.max(o.y0);
+                            let y1 = d.y1.min(o.y1);
+                            x1 >= x0 && y1 >= y0 && 5 * (x1 + 1 - x0) * (y1 + 1 - y0) > o.area()
+                        }
+                    })
                 };
-                miss[class] += 1;
-            }
-            for d in &dets {
-                if big.iter().any(|t| d.iou(t) >= 0.5) {
-                    continue;
+                let best_d = over
+                    .iter()
+                    .copied()
+                    .max_by(|a, b| a.iou(tb).total_cmp(&b.iou(tb)));
+                let o = info[ti];
+                let unhidden = o.and_then(|o| unoccluded_box(&scene, k, o.id));
+                let hidden = unhidden.is_some_and(|u| 2 * tb.area() < u.area());
+                let class = match best_d {
+                    None => 0,
+                    Some(d) if covers_other(d) && hidden => 1,
+                    Some(d) if covers_other(d) => 2,
+                    Some(d) if best >= 0.3 && d.area() > tb.area() => 3,
+                    Some(_) if best >= 0.3 => 4,
+                    Some(_) if over.iter().all(|d| d.area() < tb.area()) => 5,
+                    Some(_) => 6,
+                };
+                t.iou_hist[((best * 10.0) as usize).min(4)] += 1;
+                class_of[ti] = class;
+                t.miss[class] += 1;
+                if hidden {
+                    t.occluded[class] += 1;
                 }
-                if big.iter().any(|t| d.iou(t) > 0.0) {
-                    fals[2] += 1;
+                if o.is_some_and(|o| o.area < 40 + MIN_TRUTH_AREA) {
+                    t.sliver[class] += 1;
+                }
+                if o.is_some_and(|o| own_motion_px(&scene, k, o.id) < 0.5) {
+                    t.slow[class] += 1;
+                }
+            }
+            for (d, _) in dets.iter().zip(&matched_d).filter(|(_, m)| !**m) {
+                t.fp += 1;
+                let missed = big
+                    .iter()
+                    .enumerate()
+                    .filter(|&(i, tb)| !matched_t[i] && d.iou(tb) > 0.0)
+                    .max_by(|a, b| d.iou(a.1).total_cmp(&d.iou(b.1)));
+                if let Some((i, _)) = missed {
+                    t.miss_fp[class_of[i]] += 1;
+                } else if big.iter().any(|tb| d.iou(tb) > 0.0) {
+                    t.fals[2] += 1;
                 } else if (d.y0 as f64) < hor + 12.0 {
-                    fals[0] += 1;
+                    t.fals[0] += 1;
                 } else {
-                    fals[1] += 1;
+                    t.fals[1] += 1;
                 }
             }
         }
     }
-    println!(
-        "tp {tp}; misses: not detected {}, fragment {}, too big {}, merged {}, other {}",
-        miss[0], miss[1], miss[2], miss[3], miss[4]
+    let f1 = |tp: usize, fp: usize, fnn: usize| 2.0 * tp as f64 / (2 * tp + fp + fnn).max(1) as f64;
+    for (half, t) in ["tuned (odd seeds)", "held out (even seeds)"]
+        .iter()
+        .zip(&tables)
+    {
+        let fnn: usize = t.miss.iter().sum();
+        if t.tp + t.fp + fnn == 0 {
+            continue;
+        }
+        println!(
+            "{half}: tp {} fp {} fn {fnn}, f1 {:.3}; best IoU of the misses by tenths {:?}",
+            t.tp,
+            t.fp,
+            f1(t.tp, t.fp, fnn),
+            t.iou_hist
+        );
+        println!(
+            "  misses                                              n  (occl sliver slow)  its fp  f1 if fixed"
+        );
+        for (c, name) in MISS_CLASSES.iter().enumerate() {
+            println!(
+                "  {name:50} {:4}  ({:4} {:4} {:4})  {:4}   {:.3}",
+                t.miss[c],
+                t.occluded[c],
+                t.sliver[c],
+                t.slow[c],
+                t.miss_fp[c],
+                f1(t.tp + t.miss[c], t.fp - t.miss_fp[c], fnn - t.miss[c])
+            );
+        }
+        for (c, name) in FALSE_CLASSES.iter().enumerate() {
+            println!(
+                "  false: {name:43} {:4}                            {:.3}",
+                t.fals[c],
+                f1(t.tp, t.fp - t.fals[c], fnn)
+            );
+        }
+    }
+}
+
+/// Writes the frame, the evidence, the mask and the truth labels as PGM files
+/// `/tmp/imo_{frame,ev,mask,truth}.pgm`.
+fn dump_frame(f: &Image<u8>, labels: &Image<u8>, det: &ImoDetector, out: &ImoDetections) {
+    dump_pgm("/tmp/imo_frame.pgm", f.width(), f.height(), f.as_slice());
+    let ev = det.evidence();
+    let (w, h) = ev.size();
+    let px: Vec<u8> = (0..h)
+        .flat_map(|y| {
+            ev.row(y)
+                .iter()
+                .map(|&e| (e * 400.0).min(255.0) as u8)
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    dump_pgm("/tmp/imo_ev.pgm", w, h, &px);
+    dump_pgm(
+        "/tmp/imo_mask.pgm",
+        f.width(),
+        f.height(),
+        out.mask.as_slice(),
     );
-    println!("pairs of truth boxes that overlap: {truth_overlap}");
-    println!(
-        "false: near/above horizon {}, ground {}, on a vehicle unmatched {}",
-        fals[0], fals[1], fals[2]
-    );
-    let mut ws: Vec<f64> = ratios.iter().map(|r| r.0).collect();
-    let mut hs: Vec<f64> = ratios.iter().map(|r| r.1).collect();
-    ws.sort_by(f64::total_cmp);
-    hs.sort_by(f64::total_cmp);
-    let q = |v: &[f64], f: f64| v.get((v.len() as f64 * f) as usize).copied().unwrap_or(0.0);
-    println!(
-        "overlapping detection / truth: width q25 {:.2} q50 {:.2} q75 {:.2}; height q25 {:.2} q50 {:.2} q75 {:.2}",
-        q(&ws, 0.25),
-        q(&ws, 0.5),
-        q(&ws, 0.75),
-        q(&hs, 0.25),
-        q(&hs, 0.5),
-        q(&hs, 0.75)
-    );
+    let lab: Vec<u8> = labels.as_slice().iter().map(|&l| l * 80).collect();
+    dump_pgm("/tmp/imo_truth.pgm", f.width(), f.height(), &lab);
 }
 
 fn dump_pgm(path: &str, w: usize, h: usize, px: &[u8]) {
