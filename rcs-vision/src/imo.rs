@@ -233,6 +233,14 @@ pub struct ImoParams {
     /// Objects whose box is wider than this many times its height are not reported
     /// (0: no limit): the thin strips the hills' parallax leaves along the horizon.
     pub max_aspect: f32,
+    /// Fit the far field before it is compared with the ground (true): the first
+    /// split of a frame is last frame's (or the horizon row the compensation assumes,
+    /// 0.42 of the height) instead of the best split against a far field of no
+    /// motion, which loses to the ground fit everywhere when the compensation left
+    /// some rotation, so that the far field was never fitted and the hills' ridge was
+    /// flagged. Measured: false objects on the scenes without vehicles 42 -> 17, but
+    /// F1 0.585 -> 0.564 held out (0.600 -> 0.574 tuned), so off by default.
+    pub far_prior: bool,
 }
 
 impl Default for ImoParams {
@@ -264,6 +272,7 @@ impl Default for ImoParams {
             split_motion_px: 0.3,
             split_f: 100.0,
             max_aspect: 0.0,
+            far_prior: false,
         }
     }
 }
@@ -437,6 +446,7 @@ impl ImoParams {
             "split_motion_px" => next.split_motion_px = num("split_motion_px", value)?,
             "split_f" => next.split_f = num("split_f", value)?,
             "max_aspect" => next.max_aspect = num("max_aspect", value)?,
+            "far_prior" => next.far_prior = num("far_prior", value)?,
             _ => {
                 return Err(VisionError::InvalidParameter {
                     name: "key",
@@ -962,6 +972,11 @@ fn find(parent: &mut [u32], mut a: u32) -> u32 {
     a
 }
 
+/// The row of the horizon as a fraction of the height, as the camera is mounted: the
+/// feature tracker favours the rows above it, and the far field is first fitted above
+/// it.
+const HORIZON_FRACTION: f64 = 0.42;
+
 /// The detector (module docs). One call of [`ImoDetector::process`] per frame; buffers
 /// are made on the first frames and reused.
 #[derive(Debug)]
@@ -999,6 +1014,8 @@ pub struct ImoDetector {
     prev_objects: Vec<ImoObject>,
     prev_ground: PlanarFlow,
     prev_far: PlanarFlow,
+    /// The row splitting the far field from the ground in the last frame.
+    prev_split: Option<usize>,
     /// The last frame's ground flow (after the similarity) and `(cx, cy, half)` of its
     /// normalised coordinates, for the motion split.
     last_ground: PlanarFlow,
@@ -1017,7 +1034,7 @@ impl ImoDetector {
         let est = StabilizeParams {
             fit_scale: true,
             horizon_weight: 2.0,
-            horizon_fraction: 0.42,
+            horizon_fraction: HORIZON_FRACTION,
             features_per_strip: 4,
             inlier_threshold_px: 1.0,
             min_inliers: 5,
@@ -1056,6 +1073,7 @@ impl ImoDetector {
             prev_objects: Vec::with_capacity(MAX_OBJECTS),
             prev_ground: PlanarFlow::default(),
             prev_far: PlanarFlow::default(),
+            prev_split: None,
             last_ground: PlanarFlow::default(),
             frame_geometry: (0.0, 0.0, 1.0),
             have_prev_fit: false,
@@ -1084,6 +1102,7 @@ impl ImoDetector {
         self.frame_index = 0;
         self.prev_objects.clear();
         self.have_prev_fit = false;
+        self.prev_split = None;
         self.evidence.fill(0.0);
         self.ev_x.fill(0.0);
         self.ev_y.fill(0.0);
@@ -1250,14 +1269,25 @@ impl ImoDetector {
                 // Two layers split by a row: the far field above, the ground below.
                 let mut f = f0;
                 for round in 0..2 {
-                    split = best_split(
-                        &self.samples,
-                        &f.to_f32(),
-                        &g.to_f32(),
-                        3.0 * sigma,
-                        lh,
-                        &mut self.row_cost,
-                    );
+                    split = if round == 0 && !warm && p.far_prior {
+                        // The far field is fitted before it is compared with the
+                        // ground (a far field of no motion loses to the ground fit
+                        // everywhere when the compensation left some rotation, and
+                        // would never be fitted): first above last frame's split, or
+                        // the horizon row the compensation assumes.
+                        self.prev_split
+                            .filter(|&r| r > 0 && r < lh)
+                            .unwrap_or((HORIZON_FRACTION * lh as f64) as usize)
+                    } else {
+                        best_split(
+                            &self.samples,
+                            &f.to_f32(),
+                            &g.to_f32(),
+                            3.0 * sigma,
+                            lh,
+                            &mut self.row_cost,
+                        )
+                    };
                     let idx = self.samples.partition_point(|s| (s.row as usize) < split);
                     // Cold fits start from no motion; warm fits from the last estimates.
                     let (fi, gi) = if warm || round > 0 && p.warm_iterations > 0 {
@@ -1276,6 +1306,9 @@ impl ImoDetector {
                     .0;
                 }
                 far = f;
+                if pass == 0 {
+                    self.prev_split = Some(split);
+                }
             }
             delta = g;
             if pass == 0 && sigma.is_finite() {

@@ -393,6 +393,7 @@ fn outdoor_f1_table() {
         );
     }
     let fp: usize = (1..=20)
+        .filter(|s| !only_odd || s % 2 == 1)
         .map(|seed| outdoor_static_reports(seed, frames, &params))
         .sum();
     println!("scenes without vehicles, seeds 1-20: {fp} objects reported");
@@ -577,7 +578,11 @@ fn outdoor_static_reports(seed: u64, frames: usize, params: &ImoParams) -> usize
     let mut out = ImoDetections::new();
     let mut reported = 0;
     for k in 0..frames {
-        det.process(&scene.render(k).0.view(), &mut out).unwrap();
+        let (f, labels) = scene.render(k);
+        det.process(&f.view(), &mut out).unwrap();
+        if std::env::var("RCS_IMO_DUMP").is_ok_and(|v| v == format!("static {seed}:{k}")) {
+            dump_frame(&f, &labels, &det, &out);
+        }
         if k >= 4 {
             reported += out.objects.len();
             if std::env::var("RCS_IMO_VERBOSE").is_ok() && !out.objects.is_empty() {
