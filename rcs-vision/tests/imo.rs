@@ -220,6 +220,11 @@ fn bad_input_is_a_clear_error() {
         let e = ImoParams::default().set(key, "-1").unwrap_err().to_string();
         assert!(e.contains(key), "{e}");
     }
+    let mut p = ImoParams::default();
+    p.set("far_prior", "true").unwrap();
+    assert!(p.far_prior);
+    let e = p.set("far_prior", "maybe").unwrap_err().to_string();
+    assert!(e.contains("far_prior"), "{e}");
     // a value that parses but fails validation is not kept
     let mut p = ImoParams::default();
     assert!(p.set("split_f", "-1").is_err());
@@ -599,9 +604,15 @@ fn outdoor_static_reports(seed: u64, frames: usize, params: &ImoParams) -> usize
 
 #[test]
 fn outdoor_static_scene_seen_from_a_moving_camera() {
+    let far_prior = ImoParams {
+        far_prior: true,
+        ..Default::default()
+    };
     for seed in [2u64, 3] {
-        let n = outdoor_static_reports(seed, 16, &ImoParams::default());
-        assert_eq!(n, 0, "seed {seed}: objects on a scene without vehicles");
+        for p in [&ImoParams::default(), &far_prior] {
+            let n = outdoor_static_reports(seed, 16, p);
+            assert_eq!(n, 0, "seed {seed}: objects on a scene without vehicles");
+        }
     }
 }
 
