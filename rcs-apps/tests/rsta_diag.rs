@@ -4,7 +4,9 @@
 //! truth. Run it with
 //! `RSTA_SEED=3 RSTA_SECONDS=120 cargo test --release -p rcs-apps --test rsta_diag -- --ignored --nocapture`;
 //! `RSTA_FILE=path.ron` runs another hierarchy file, `RSTA_EVENTS=1` prints the mode
-//! changes.
+//! changes. At the end, over every vehicle of every seed run, the median and worst of
+//! each segment of the acquisition's timeline (field of regard -> in view -> first
+//! detection -> confirmed track -> pursuit).
 
 use std::collections::VecDeque;
 
@@ -18,6 +20,7 @@ use rcs_motion::nodes::wrap_angle;
 
 #[derive(Default, Debug, Clone, Copy)]
 struct Vehicle {
+    index: usize,
     t_for: Option<f64>,
     t_view: Option<f64>,
     t_det: Option<f64>,
@@ -55,9 +58,11 @@ fn rsta_diagnose_one_seed() {
         Err(_) => vec![env("RSTA_SEED", 1)],
     };
     let mut lines = Vec::new();
+    let mut timelines = Vec::new();
     for &seed in &seeds {
         let t0 = std::time::Instant::now();
-        let f = diagnose(seed, seconds, &text, events);
+        let (f, vs) = diagnose(seed, seconds, &text, events);
+        timelines.extend(vs.into_iter().map(|v| (seed, v)));
         lines.push(format!(
             "seed {seed:4}: targets {} acquired {} tta {:?} centred {:.2} false {} tracking {:.1} s head err {:.2} est err {:.2} wall {:.1} s",
             f.targets,
@@ -78,9 +83,56 @@ fn rsta_diagnose_one_seed() {
     for l in &lines {
         println!("{l}");
     }
+    segments(&timelines);
 }
 
-fn diagnose(seed: u64, seconds: f64, text: &str, events: bool) -> RstaFigures {
+/// The acquisition timeline's segments over every vehicle that entered the field of
+/// regard: median and worst of each, and how many vehicles stopped before its end.
+fn segments(vs: &[(u64, Vehicle)]) {
+    let stages: [(&str, fn(&Vehicle) -> Option<f64>); 5] = [
+        ("for", |v| v.t_for),
+        ("view", |v| v.t_view),
+        ("det", |v| v.t_det),
+        ("conf", |v| v.t_conf),
+        ("acq", |v| v.t_acq),
+    ];
+    println!(
+        "--- segments over {} vehicles (s: median, worst [seed.vehicle]; stopped: reached the start, not the end)",
+        vs.len()
+    );
+    for w in stages
+        .windows(2)
+        .chain(std::iter::once(&[stages[0], stages[4]][..]))
+    {
+        let (a, b) = (w[0], w[1]);
+        let mut d: Vec<(f64, String)> = vs
+            .iter()
+            .filter_map(|(s, v)| Some(((b.1)(v)? - (a.1)(v)?, format!("{s}.{}", v.index))))
+            .collect();
+        let stopped = vs
+            .iter()
+            .filter(|(_, v)| (a.1)(v).is_some() && (b.1)(v).is_none())
+            .map(|(s, v)| format!("{s}.{}", v.index))
+            .collect::<Vec<_>>();
+        d.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let median = d.get(d.len() / 2).map_or(f64::NAN, |x| x.0);
+        let worst = d.last().map_or((f64::NAN, String::new()), |x| x.clone());
+        let within2 = d.iter().filter(|x| x.0 <= 2.0).count();
+        println!(
+            "{:>4} -> {:<4}: n {:2} median {:6.2} worst {:6.2} [{}] <=2 s {:2} stopped {:?}",
+            a.0,
+            b.0,
+            d.len(),
+            median,
+            worst.0,
+            worst.1,
+            within2,
+            stopped
+        );
+    }
+}
+
+fn diagnose(seed: u64, seconds: f64, text: &str, events: bool) -> (RstaFigures, Vec<Vehicle>) {
     // `RSTA_TRACE=i`: every frame vehicle i is in view, the detections and tracks
     // relative to it (degrees, pan/tilt).
     let trace: Option<usize> = std::env::var("RSTA_TRACE")
@@ -321,7 +373,8 @@ fn diagnose(seed: u64, seconds: f64, text: &str, events: bool) -> RstaFigures {
         (Some(a), Some(b)) => format!("{:6.2}", a - b),
         _ => "     -".into(),
     };
-    for (i, x) in v.iter().enumerate() {
+    for (i, x) in v.iter_mut().enumerate() {
+        x.index = i;
         if x.t_for.is_none() {
             continue;
         }
@@ -342,5 +395,5 @@ fn diagnose(seed: u64, seconds: f64, text: &str, events: bool) -> RstaFigures {
             x.range_sum / x.frames_view.max(1) as f64
         );
     }
-    f
+    (f, v.into_iter().filter(|x| x.t_for.is_some()).collect())
 }

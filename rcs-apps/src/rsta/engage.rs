@@ -116,6 +116,11 @@ pub struct EngageParams {
     pub on_target_deg: f64,
     /// A target unseen this long is lost, s.
     pub lost_after_s: f64,
+    /// While acquiring (the saccade to a newly engaged target), it is lost only when
+    /// unseen this long, s (0: `lost_after_s`): a track confirmed on the last frames of a
+    /// fixation is engaged while the scan's next saccade already takes the head away,
+    /// and the way back takes longer than `lost_after_s`.
+    pub acquire_lost_after_s: f64,
     /// Pursue the prediction this long after the loss, s.
     pub predict_s: f64,
     /// Then look this far either side of the prediction, degrees.
@@ -147,6 +152,7 @@ impl Default for EngageParams {
             scan_start: 0,
             on_target_deg: 2.0,
             lost_after_s: 0.4,
+            acquire_lost_after_s: 0.0,
             predict_s: 0.6,
             search_offset_deg: 8.0,
             search_dwell_s: 0.4,
@@ -182,6 +188,12 @@ impl EngageParams {
             "overlap",
             self.overlap,
             "must be in 0..0.9",
+        )?;
+        check(
+            self.acquire_lost_after_s >= 0.0 && self.acquire_lost_after_s.is_finite(),
+            "acquire_lost_after_s",
+            self.acquire_lost_after_s,
+            "must be >= 0",
         )?;
         check(
             self.dwell_extend_s >= 0.0 && self.dwell_extend_s.is_finite(),
@@ -448,9 +460,14 @@ impl Engager {
             self.start_scan(now_s, at, self.state.scan_index);
             return GazeGoal::Hold;
         }
+        let lost_after = if self.state.mode == EngageMode::Acquiring {
+            p.lost_after_s.max(p.acquire_lost_after_s)
+        } else {
+            p.lost_after_s
+        };
         let seen = tracks
             .get(id)
-            .filter(|t| now_s - t.last_seen_s < p.lost_after_s)
+            .filter(|t| now_s - t.last_seen_s < lost_after)
             .copied();
         let seen = seen.or_else(|| {
             // After a loss, a new confirmed track near the prediction is the target.
@@ -557,6 +574,30 @@ mod tests {
         let sweep = EngageParams::default();
         let order: Vec<usize> = (0..4).map(|k| sweep.scan_step(k)).collect();
         assert_eq!(order, [0, 1, 2, 0]);
+    }
+
+    #[test]
+    fn an_acquisition_waits_longer_for_its_target_when_asked() {
+        let run = |acquire_lost_after_s| {
+            let mut e = Engager::new(EngageParams {
+                acquire_lost_after_s,
+                ..Default::default()
+            })
+            .unwrap();
+            let at = Pointing::default();
+            e.command(EngageCommand::search(), 0.0, &at);
+            // Confirmed at 1.0, last seen then; the head is far away (mid-saccade).
+            let set = TrackSet {
+                time_s: 1.0,
+                tracks: vec![track(7, 0.5, 1.0, 5)],
+            };
+            e.update(1.0, &set, &at);
+            assert_eq!(e.state().mode, EngageMode::Acquiring);
+            e.update(1.45, &set, &at);
+            e.state().mode
+        };
+        assert_eq!(run(0.0), EngageMode::Predicting);
+        assert_eq!(run(1.0), EngageMode::Acquiring);
     }
 
     #[test]

@@ -382,6 +382,10 @@ pub struct Track {
     pub bbox: PixelBox,
     /// Frame of `bbox`.
     pub frame_index: u64,
+    /// Largest distance of an associated detection from the track's prediction, over
+    /// every hit after the first, rad (the consistency
+    /// [`TrackerParams::quick_confirm_hits`] checks).
+    pub max_residual_rad: f64,
     /// The last detection's centre relative to the principal point, pixels.
     pub image_offset_px: (f64, f64),
 }
@@ -445,6 +449,13 @@ pub struct TrackerParams {
     pub border_px: usize,
     /// Detections before a track is confirmed.
     pub confirm_hits: u32,
+    /// A tentative track is confirmed after this many detections already when each one
+    /// after the first fell within `quick_confirm_residual_deg` of its prediction (0:
+    /// off): a target whose detections agree in position and motion is taken sooner,
+    /// clutter that jumps is not.
+    pub quick_confirm_hits: u32,
+    /// Largest residual of a quick confirmation ([`Self::quick_confirm_hits`]), degrees.
+    pub quick_confirm_residual_deg: f64,
     /// Consecutive in-view misses that drop a confirmed track.
     pub max_misses: u32,
     /// Consecutive in-view misses that drop a tentative (not yet confirmed) track: more
@@ -486,6 +497,8 @@ impl Default for TrackerParams {
             max_centre_elevation_deg: 0.5,
             border_px: 2,
             confirm_hits: 4,
+            quick_confirm_hits: 0,
+            quick_confirm_residual_deg: 1.0,
             max_misses: 8,
             tentative_max_misses: 2,
             tentative_gate_deg: 3.0,
@@ -564,6 +577,12 @@ impl TrackerParams {
             "confirm_hits",
             self.confirm_hits as f64,
             "must be at least 1",
+        )?;
+        check(
+            self.quick_confirm_residual_deg >= 0.0 && self.quick_confirm_residual_deg.is_finite(),
+            "quick_confirm_residual_deg",
+            self.quick_confirm_residual_deg,
+            "must be >= 0",
         )?;
         check(
             self.max_coast_s > 0.0,
@@ -732,7 +751,11 @@ impl Tracker {
             k.last_seen_s = t;
             k.hits += 1;
             k.misses = 0;
-            k.confirmed |= k.hits >= p.confirm_hits;
+            k.max_residual_rad = k.max_residual_rad.max(r_az.hypot(r_tilt));
+            k.confirmed |= k.hits >= p.confirm_hits
+                || (p.quick_confirm_hits > 0
+                    && k.hits >= p.quick_confirm_hits
+                    && k.max_residual_rad <= p.quick_confirm_residual_deg.to_radians());
             k.bbox = o.bbox;
             k.frame_index = d.frame_index;
             k.image_offset_px = o.offset_px;
@@ -778,6 +801,7 @@ impl Tracker {
                 bbox: o.bbox,
                 frame_index: d.frame_index,
                 image_offset_px: o.offset_px,
+                max_residual_rad: 0.0,
             });
             self.next_id += 1;
         }
@@ -852,6 +876,28 @@ mod tests {
         };
         assert!(!run(2));
         assert!(run(3));
+    }
+
+    #[test]
+    fn consistent_detections_are_confirmed_quickly_and_jumpy_ones_are_not() {
+        let run = |jump: f64| {
+            let mut tr = Tracker::new(TrackerParams {
+                quick_confirm_hits: 2,
+                quick_confirm_residual_deg: 1.0,
+                ..Default::default()
+            })
+            .unwrap();
+            tr.update(&set(0.0, &[0.1]));
+            tr.update(&set(0.05, &[0.1 + jump.to_radians()]));
+            tr.tracks()[0].confirmed
+        };
+        assert!(run(0.5));
+        assert!(!run(2.0));
+        let mut tr = Tracker::new(TrackerParams::default()).unwrap();
+        for k in 0..3 {
+            tr.update(&set(k as f64 * 0.05, &[0.1]));
+        }
+        assert!(!tr.tracks()[0].confirmed, "off by default");
     }
 
     #[test]
