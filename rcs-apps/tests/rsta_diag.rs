@@ -86,10 +86,13 @@ fn rsta_diagnose_one_seed() {
     segments(&timelines);
 }
 
+/// When a vehicle reached a stage of its acquisition, s.
+type Stage = fn(&Vehicle) -> Option<f64>;
+
 /// The acquisition timeline's segments over every vehicle that entered the field of
 /// regard: median and worst of each, and how many vehicles stopped before its end.
 fn segments(vs: &[(u64, Vehicle)]) {
-    let stages: [(&str, fn(&Vehicle) -> Option<f64>); 5] = [
+    let stages: [(&str, Stage); 5] = [
         ("for", |v| v.t_for),
         ("view", |v| v.t_view),
         ("det", |v| v.t_det),
