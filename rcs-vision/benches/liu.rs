@@ -10,7 +10,9 @@
 //! setting (from `/proc/thread-self/stat`, Linux), which counts only the time this thread
 //! ran; compare it with a peer measured the same way (Python's `time.thread_time()`).
 //! `LIU_SET=k=v,k=v` changes the parameters of those CPU-time figures, and
-//! `LIU_BENCH_ONLY=TEXT` keeps the settings whose label contains TEXT.
+//! `LIU_BENCH_ONLY=TEXT` keeps the settings whose label contains TEXT, and
+//! `LIU_BENCH_CALLS=N` times N calls per setting (e.g. 2, to count instructions under
+//! `valgrind --tool=callgrind`, which does not depend on the load).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rcs_vision::Flow;
@@ -83,6 +85,10 @@ fn cpu_report() {
         if !label.contains(std::env::var("LIU_BENCH_ONLY").unwrap_or_default().as_str()) {
             continue;
         }
+        let calls = std::env::var("LIU_BENCH_CALLS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(calls);
         let mut params = params;
         // LIU_SET=k=v,k=v changes every setting (to see what a stage costs).
         for kv in std::env::var("LIU_SET").unwrap_or_default().split(',') {

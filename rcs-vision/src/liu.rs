@@ -44,16 +44,21 @@
 //! frame's samples are combined once per temporal order and no spatial pass is repeated
 //! per frame. The per-pixel fit is a closed-form 3x3 solve in `f32` on the
 //! diagonally scaled normal equations (tested against the direct `f64` fit kept as the
-//! reference, which also serves the affine model). The fill-in costs a fixed amount per pixel whatever its scale; on small
-//! images (64x64) it is the largest stage, and `fill_iterations = 1` or `fill_scale = 0`
-//! (a blend with the 3x3 median) trade accuracy for speed, and so does the domain-transform
-//! fill-in (`fill_method = domain_transform`: about 40% less CPU at 316x252 and 35% at
-//! 64x64, but RubberWhale 5.15 degrees at best, with `fill_scale = 8`, `fill_sigma = 5`,
-//! against the grid's 4.99), and fewer passes at the coarse level (`coarse_warps`).
-//! [`LiuParams::fast`] (preset `fast`) takes about half the CPU time for RubberWhale 5.29
-//! degrees. [`Liu::stage_times`] reports the wall time of every stage: with the defaults
-//! the fill-in takes about half, the fit (products, window moments, solve) a fifth and
-//! the warps a sixth.
+//! reference, which also serves the affine model). The fill-in costs a fixed amount per
+//! pixel and round whatever its scale (the trilinear splat and slice of every pixel: all
+//! pixels take part, as few have a confidence near 1); it is the largest stage at every
+//! size. Two rounds that keep `c^1.5` of a pixel's own flow (`fill_keep`) do as well as
+//! three that keep `c`. A coarser grid (`fill_cell`, no blur from 1.58) saves its blur
+//! and most of its cells (which outnumber the pixels on images of a wide intensity
+//! range) for a little accuracy; `fill_iterations = 1` or `fill_scale = 0` (a blend
+//! with the 3x3 median) trade more, and so does the domain-transform fill-in
+//! (`fill_method = domain_transform`: about 40% less CPU at 316x252 and 35% at 64x64 in
+//! the sixth session, but RubberWhale 5.15 degrees at best, with `fill_scale = 8`,
+//! `fill_sigma = 5`, `fill_iterations = 3`), and fewer passes at the coarse level
+//! (`coarse_warps`). [`LiuParams::fast`] (preset `fast`) takes well under half the CPU
+//! time for RubberWhale 5.19 degrees. [`Liu::stage_times`] reports the wall time of
+//! every stage: with the defaults the fill-in takes somewhat under half, the fit
+//! (products, window moments, solve) a quarter and the warps a sixth.
 //!
 //! # Use
 //!
@@ -151,11 +156,22 @@ pub struct LiuParams {
     /// far as `fill_scale` pixels of distance.
     pub fill_sigma: f32,
     /// Rounds of the fill-in's blend (1 to 5): each pixel keeps its confidence's share
-    /// of its own flow and takes the rest from the filtered neighbourhood, again and
-    /// again.
+    /// (see `fill_keep`) of its own flow and takes the rest from the filtered
+    /// neighbourhood, again and again. Both fill-in methods use it.
     pub fill_iterations: usize,
     /// The fill-in's filter.
     pub fill_method: FillMethod,
+    /// The grid fill-in's cell, as a multiple (1 to 2) of `fill_scale` pixels and
+    /// `fill_sigma` grey levels: a coarser grid of the same filter width (its blur
+    /// narrows to make up for the coarser sampling, down to none at 1.58 and above,
+    /// where the filter widens).
+    pub fill_cell: f32,
+    /// Exponent (1 to 4) of the confidence a pixel keeps of its own flow in each round of
+    /// the grid fill-in (1: the confidence; more: more of the neighbourhood's, so fewer
+    /// rounds reach as far). The default 1.5 with 2 rounds measured as accurate as 1 with
+    /// 3 rounds (RubberWhale 4.999 against 4.988 degrees, the held-out synthetic mean
+    /// 0.562 against 0.565) for a third fewer rounds.
+    pub fill_keep: f32,
     /// Row-then-column iterations per round of the domain-transform fill-in (1 to 3;
     /// more is closer to a Gaussian).
     pub fill_passes: usize,
@@ -197,8 +213,10 @@ impl Default for LiuParams {
             residual_scale: 0.1,
             fill_scale: 4.0,
             fill_sigma: 12.0,
-            fill_iterations: 3,
+            fill_iterations: 2,
             fill_method: FillMethod::Grid,
+            fill_cell: 1.0,
+            fill_keep: 1.5,
             fill_passes: 1,
             fill_guide_sigma: 2.0,
             coarse_warps: 0,
@@ -213,7 +231,7 @@ impl Default for LiuParams {
 
 const KNOWN_KEYS: &str = "frames, support, sigma, sigma_t, order, model, window_radius, \
 window_sigma, levels, warps, subsample, confidence_scale, residual_scale, fill_scale, \
-fill_sigma, fill_iterations, fill_method, fill_passes, fill_guide_sigma, coarse_warps, pass_fill_iterations, pass_median, min_confidence, median_radius, \
+fill_sigma, fill_iterations, fill_method, fill_cell, fill_keep, fill_passes, fill_guide_sigma, coarse_warps, pass_fill_iterations, pass_median, min_confidence, median_radius, \
 temporal_smoothing";
 
 pub(crate) fn parse_value<T: std::str::FromStr>(name: &'static str, value: &str) -> Result<T> {
@@ -267,17 +285,24 @@ impl LiuParams {
         }
     }
 
-    /// Fewer passes for about half the CPU time of [`Default`]: three warps at the finest
-    /// level and two at the coarser ones, the passes before the last of each level with
-    /// one fill-in round. Measured (sixth session): RubberWhale 5.29 degrees against the
-    /// defaults' 4.99 (over the 5.0 target), Barron trees 0.69 against 0.65, the held-out
-    /// synthetic sequences 0.53 against 0.57 (better); 2.1x faster at 64x64 and 2.0x at
-    /// 316x252 (thread CPU, same run).
+    /// Fewer passes and a cheaper fill-in for well under half the CPU time of
+    /// [`Default`]: three warps at the finest level and two at the coarser ones, one
+    /// fill-in round per pass that keeps `c^2` of a pixel's flow (`fill_keep = 2`) over a
+    /// wider filter (`fill_scale = 5`) on a coarser grid without blur (`fill_cell = 1.6`).
+    /// Measured (seventh session, thread CPU, same runs): 2.25 ms at 64x64 and 45.5 ms at
+    /// 316x252 against the defaults' 4.76 and 106 ms; RubberWhale 5.19 degrees against
+    /// 5.00 (over the 5.0 target), Barron trees 0.69 against 0.65, the held-out synthetic
+    /// sequences 0.54 against 0.56 (better). The sixth session's preset (one fill-in round
+    /// only between passes, three at the last) measured 2.52 and 55.0 ms, RubberWhale
+    /// 5.29, trees 0.69, held-out 0.53.
     pub fn fast() -> Self {
         Self {
             warps: 3,
             coarse_warps: 2,
-            pass_fill_iterations: 1,
+            fill_iterations: 1,
+            fill_keep: 2.0,
+            fill_scale: 5.0,
+            fill_cell: 1.6,
             ..Self::default()
         }
     }
@@ -308,6 +333,12 @@ impl LiuParams {
         check_positive("fill_sigma", self.fill_sigma)?;
         if !(self.fill_scale.is_finite() && (0.0..=64.0).contains(&self.fill_scale)) {
             return Err(invalid("fill_scale", self.fill_scale, "must be 0 to 64"));
+        }
+        if !(self.fill_cell.is_finite() && (1.0..=2.0).contains(&self.fill_cell)) {
+            return Err(invalid("fill_cell", self.fill_cell, "must be 1 to 2"));
+        }
+        if !(self.fill_keep.is_finite() && (1.0..=4.0).contains(&self.fill_keep)) {
+            return Err(invalid("fill_keep", self.fill_keep, "must be 1 to 4"));
         }
         if !(1..=5).contains(&self.fill_iterations) {
             return Err(invalid(
@@ -431,6 +462,8 @@ impl LiuParams {
                     }
                 }
             }
+            "fill_cell" => self.fill_cell = parse_value("fill_cell", value)?,
+            "fill_keep" => self.fill_keep = parse_value("fill_keep", value)?,
             "fill_passes" => self.fill_passes = parse_value("fill_passes", value)?,
             "fill_guide_sigma" => self.fill_guide_sigma = parse_value("fill_guide_sigma", value)?,
             "coarse_warps" => self.coarse_warps = parse_value("coarse_warps", value)?,
@@ -934,7 +967,13 @@ impl Liu {
             expansion: img(),
             prev: Flow::new(0, 0),
             has_prev: false,
-            fill: GridFill::new(params.fill_scale, params.fill_sigma, params.fill_iterations),
+            fill: GridFill::new(
+                params.fill_scale,
+                params.fill_sigma,
+                params.fill_iterations,
+                params.fill_cell,
+                params.fill_keep,
+            ),
             dt: DtFill::new(
                 params.fill_scale,
                 params.fill_sigma,
@@ -1611,6 +1650,10 @@ struct GridFill {
     scale: f32,
     range: f32,
     rounds: usize,
+    /// The cell as a multiple of (`scale` pixels, `range` grey levels).
+    cell: f32,
+    /// Side weight `a` of the `[a, 1 - 2a, a]` blur along each axis (0: none).
+    blur: f32,
     layout: GridLayout,
     /// Planar grids: confidence-weighted u, v and the confidence; blur scratch.
     /// Interleaved (u, v) per cell: a trilinear corner pair is four contiguous floats.
@@ -1620,19 +1663,27 @@ struct GridFill {
     uv_next: Vec<[f32; 2]>,
     c: Vec<f32>,
     c_tmp: Vec<f32>,
-    /// Per pixel: `(1 - c) / (sliced confidence)`, the same in every round.
+    /// Per pixel: `(1 - c') / (sliced confidence)`, the same in every round.
     inv: Vec<f32>,
+    /// Exponent of the confidence a pixel keeps of its own flow per round.
+    keep: f32,
+    /// Per pixel: `c' = c^keep`.
+    kept: Vec<f32>,
 }
 
 /// Most intensity cells of the grid (the range scale grows for images of wider range).
 const MAX_GRID_Z: usize = 256;
 
 impl GridFill {
-    fn new(scale: f32, range: f32, rounds: usize) -> Self {
+    /// A fill of spatial scale `scale` (pixels) and range scale `range` (grey levels) on
+    /// a grid of cells `cell` (>= 1) times those; each pixel keeps `c^keep` of its flow.
+    fn new(scale: f32, range: f32, rounds: usize, cell: f32, keep: f32) -> Self {
         Self {
             scale: scale.max(1.0),
             range,
             rounds,
+            cell: cell.max(1.0),
+            blur: grid_blur_weight(cell),
             layout: GridLayout::default(),
             uv: Vec::new(),
             uv_tmp: Vec::new(),
@@ -1640,6 +1691,8 @@ impl GridFill {
             c: Vec::new(),
             c_tmp: Vec::new(),
             inv: Vec::new(),
+            keep,
+            kept: Vec::new(),
         }
     }
 
@@ -1658,8 +1711,8 @@ impl GridFill {
         } else {
             (0.0, 0.0)
         };
-        let range = self.range.max((hi - lo) / (MAX_GRID_Z - 3) as f32);
-        let inv_s = 1.0 / self.scale;
+        let range = (self.cell * self.range).max((hi - lo) / (MAX_GRID_Z - 3) as f32);
+        let inv_s = 1.0 / (self.cell * self.scale);
         let inv_r = 1.0 / range;
         // Cells 1..=n hold data; 0 and n + 1 are zero margins for the blur and slice.
         let cells = |extent: f32| (extent.max(0.0).ceil() as usize) + 3;
@@ -1736,24 +1789,29 @@ impl GridFill {
                 }
             }
         }
-        blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
-        std::mem::swap(&mut self.c, &mut self.c_tmp);
+        if blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz], self.blur) {
+            std::mem::swap(&mut self.c, &mut self.c_tmp);
+        }
         self.inv.resize(n, 0.0);
+        self.kept.resize(n, 0.0);
         for round in 0..self.rounds {
             let (first, last) = (round == 0, round + 1 == self.rounds);
-            blur_grid(
+            if blur_grid(
                 self.uv.as_flattened_mut(),
                 self.uv_tmp.as_flattened_mut(),
                 2,
                 [gw, gh, gz],
-            );
-            std::mem::swap(&mut self.uv, &mut self.uv_tmp);
+                self.blur,
+            ) {
+                std::mem::swap(&mut self.uv, &mut self.uv_tmp);
+            }
             if !last {
                 self.uv_next.fill([0.0; 2]);
             }
             let (guv, gc, next) = (&self.uv, &self.c, &mut self.uv_next);
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
             let inv = &mut self.inv[..n];
+            let (kept, keep) = (&mut self.kept[..n], self.keep);
             for y in 0..h {
                 for x in 0..w {
                     let i = y * w + x;
@@ -1768,7 +1826,9 @@ impl GridFill {
                             acc[1] += w0 * p[1] + w1 * q[1];
                             den += w0 * gc[j] + w1 * gc[j + 1];
                         }
-                        inv[i] = (1.0 - k) / (den + 1e-6);
+                        let kk = keep_weight(k, keep);
+                        kept[i] = kk;
+                        inv[i] = (1.0 - kk) / (den + 1e-6);
                     } else {
                         for &(j, w0, w1) in &c {
                             let (p, q) = (guv[j], guv[j + 1]);
@@ -1776,9 +1836,9 @@ impl GridFill {
                             acc[1] += w0 * p[1] + w1 * q[1];
                         }
                     }
-                    let g = inv[i];
-                    let nu = k * us[i] + g * (acc[0] + 1e-6 * us[i]);
-                    let nv = k * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
+                    let (g, kk) = (inv[i], kept[i]);
+                    let nu = kk * us[i] + g * (acc[0] + 1e-6 * us[i]);
+                    let nv = kk * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
                     us[i] = nu;
                     vs[i] = nv;
                     if !last {
@@ -1840,21 +1900,24 @@ impl GridFill {
                 }
             }
             let (gw, gh, gz) = (self.layout.gw, self.layout.gh, self.layout.gz);
-            blur_grid(
+            if blur_grid(
                 self.uv.as_flattened_mut(),
                 self.uv_tmp.as_flattened_mut(),
                 2,
                 [gw, gh, gz],
-            );
-            std::mem::swap(&mut self.uv, &mut self.uv_tmp);
-            if first {
-                blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz]);
+                self.blur,
+            ) {
+                std::mem::swap(&mut self.uv, &mut self.uv_tmp);
+            }
+            if first && blur_grid(&mut self.c, &mut self.c_tmp, 1, [gw, gh, gz], self.blur) {
                 std::mem::swap(&mut self.c, &mut self.c_tmp);
             }
             let (guv, gc) = (&self.uv, &self.c);
             let (us, vs) = (&mut u.as_mut_slice()[..n], &mut v.as_mut_slice()[..n]);
             self.inv.resize(n, 0.0);
+            self.kept.resize(n, 0.0);
             let inv = &mut self.inv[..n];
+            let (kept, keep) = (&mut self.kept[..n], self.keep);
             for y in 0..h {
                 for x in 0..w {
                     let i = y * w + x;
@@ -1869,7 +1932,9 @@ impl GridFill {
                             acc[1] += w0 * p[1] + w1 * q[1];
                             den += w0 * gc[j] + w1 * gc[j + 1];
                         }
-                        inv[i] = (1.0 - k) / (den + 1e-6);
+                        let kk = keep_weight(k, keep);
+                        kept[i] = kk;
+                        inv[i] = (1.0 - kk) / (den + 1e-6);
                     } else {
                         for (j, w0, w1) in corners(&self.layout, x, y, i) {
                             let (p, q) = (guv[j], guv[j + 1]);
@@ -1877,9 +1942,9 @@ impl GridFill {
                             acc[1] += w0 * p[1] + w1 * q[1];
                         }
                     }
-                    let g = inv[i];
-                    us[i] = k * us[i] + g * (acc[0] + 1e-6 * us[i]);
-                    vs[i] = k * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
+                    let (g, kk) = (inv[i], kept[i]);
+                    us[i] = kk * us[i] + g * (acc[0] + 1e-6 * us[i]);
+                    vs[i] = kk * vs[i] + g * (acc[1] + 1e-6 * vs[i]);
                 }
             }
         }
@@ -1920,40 +1985,81 @@ fn corners(l: &GridLayout, x: usize, y: usize, i: usize) -> [(usize, f32, f32); 
     out
 }
 
-/// Separable `[1, 2, 1] / 4` blur of a `gw x gh x gz` grid of `lanes` interleaved
-/// values per cell along its three axes (zero outside), into `tmp` (of the same size; `g`
-/// is left as scratch). Each axis is one contiguous pass over the whole grid: the grid's margin cells
-/// (first and last along every axis) are zero before the pass along their axis, so the
-/// wrap-around between rows and planes adds nothing.
-fn blur_grid(g: &mut [f32], tmp: &mut [f32], lanes: usize, [gw, gh, gz]: [usize; 3]) {
-    let len = gw * gh * gz * lanes;
-    let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
-    axis_pass(g, tmp, lanes);
-    axis_pass(tmp, g, gw * lanes);
-    axis_pass(g, tmp, gw * gh * lanes);
+/// `c^keep`: the share of its own flow a pixel of confidence `c` keeps in a round of the
+/// fill-in (`c` itself, exactly, for `keep` = 1).
+#[inline(always)]
+fn keep_weight(c: f32, keep: f32) -> f32 {
+    if keep == 1.0 {
+        return c;
+    }
+    let c = c.max(0.0);
+    // Cheap forms of the common exponents; `powf` otherwise.
+    match keep {
+        1.5 => c * c.sqrt(),
+        2.0 => c * c,
+        3.0 => c * c * c,
+        _ => c.powf(keep),
+    }
 }
 
-/// `dst[i] = src[i] / 2 + (src[i - s] + src[i + s]) / 4`, zero outside.
-fn axis_pass(src: &[f32], dst: &mut [f32], s: usize) {
+/// The side weight `a` of the grid's `[a, 1 - 2a, a]` blur that keeps the fill-in's
+/// filter width when its cells are `cell` times the base cell: the variances (in base
+/// cells squared) of the trilinear splat (1/6), the blur (`2a`) and the trilinear slice
+/// (1/6) add up to the base grid's `1/6 + 1/2 + 1/6`, the blur taking what is left (0
+/// to 1/4: exactly 1/4 on the base grid; 0 from a cell of about 1.58).
+fn grid_blur_weight(cell: f32) -> f32 {
+    let m = f64::from(cell.max(1.0));
+    let total = 1.0 / 6.0 + 0.5 + 1.0 / 6.0;
+    (0.5 * (total / (m * m) - 1.0 / 3.0)).clamp(0.0, 0.25) as f32
+}
+
+/// Separable `[a, 1 - 2a, a]` blur (`a` = `side`; `[1, 2, 1] / 4` at 1/4) of a `gw x gh
+/// x gz` grid of `lanes` interleaved values per cell along its three axes (zero
+/// outside), into `tmp` (of the same size; `g` is left as scratch). Each axis is one
+/// contiguous pass over the whole grid: the grid's margin cells (first and last along
+/// every axis) are zero before the pass along their axis, so the wrap-around between
+/// rows and planes adds nothing. Returns whether it blurred (false for `side` = 0, `g`
+/// untouched).
+fn blur_grid(
+    g: &mut [f32],
+    tmp: &mut [f32],
+    lanes: usize,
+    [gw, gh, gz]: [usize; 3],
+    side: f32,
+) -> bool {
+    if side <= 0.0 {
+        return false;
+    }
+    let len = gw * gh * gz * lanes;
+    let (g, tmp) = (&mut g[..len], &mut tmp[..len]);
+    axis_pass(g, tmp, lanes, side);
+    axis_pass(tmp, g, gw * lanes, side);
+    axis_pass(g, tmp, gw * gh * lanes, side);
+    true
+}
+
+/// `dst[i] = (1 - 2a) src[i] + a (src[i - s] + src[i + s])`, zero outside.
+fn axis_pass(src: &[f32], dst: &mut [f32], s: usize, a: f32) {
     let n = src.len();
+    let c0 = 1.0 - 2.0 * a;
     if n <= 2 * s {
         for i in 0..n {
             let prev = if i >= s { src[i - s] } else { 0.0 };
             let next = if i + s < n { src[i + s] } else { 0.0 };
-            dst[i] = 0.5 * src[i] + 0.25 * (prev + next);
+            dst[i] = c0 * src[i] + a * (prev + next);
         }
         return;
     }
     for i in 0..s {
-        dst[i] = 0.5 * src[i] + 0.25 * src[i + s];
+        dst[i] = c0 * src[i] + a * src[i + s];
     }
     let m = n - 2 * s;
     let (mid, behind, ahead) = (&src[s..s + m], &src[..m], &src[2 * s..2 * s + m]);
     for (((d, &c), &p), &q) in dst[s..s + m].iter_mut().zip(mid).zip(behind).zip(ahead) {
-        *d = 0.5 * c + 0.25 * (p + q);
+        *d = c0 * c + a * (p + q);
     }
     for i in n - s..n {
-        dst[i] = 0.5 * src[i] + 0.25 * src[i - s];
+        dst[i] = c0 * src[i] + a * src[i - s];
     }
 }
 
@@ -2069,17 +2175,27 @@ mod tests {
     #[test]
     fn fused_grid_fill_matches_the_reference() {
         let mut rng = crate::synthetic::SplitMix64::new(6);
-        for (w, h, rounds) in [(1, 1, 3), (9, 4, 1), (23, 17, 2), (40, 31, 3)] {
+        for ((w, h, rounds), (cell, keep)) in [(1, 1, 3), (9, 4, 1), (23, 17, 2), (40, 31, 3)]
+            .into_iter()
+            .cycle()
+            .zip([1.0, 1.0, 1.0, 1.0, 1.3, 1.6, 1.6, 2.0])
+            .zip([1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 3.0, 1.0])
+            .map(|((a, b), c)| (a, (b, c)))
+        {
             let guide = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 255.0) as f32);
             let conf = Image::from_fn(w, h, |_, _| rng.uniform(0.0, 1.0) as f32);
             let u = Image::from_fn(w, h, |_, _| rng.uniform(-3.0, 3.0) as f32);
             let v = Image::from_fn(w, h, |_, _| rng.uniform(-3.0, 3.0) as f32);
-            let mut fill = GridFill::new(4.0, 10.0, rounds);
+            let mut fill = GridFill::new(4.0, 10.0, rounds, cell, keep);
             fill.prepare(&guide);
             let (mut u1, mut v1, mut u2, mut v2) = (u.clone(), v.clone(), u, v);
             fill.apply(&mut u1, &mut v1, &conf);
             fill.apply_reference(&mut u2, &mut v2, &conf);
-            assert_eq!((u1, v1), (u2, v2), "{w}x{h}, {rounds} rounds");
+            assert_eq!(
+                (u1, v1),
+                (u2, v2),
+                "{w}x{h}, {rounds} rounds, cell {cell}, keep {keep}"
+            );
         }
     }
 
@@ -2184,11 +2300,27 @@ mod tests {
 
     #[test]
     fn fill_spreads_confident_flow_within_regions_only() {
-        assert_fills_within_regions(|guide, u, v, conf| {
-            let mut fill = GridFill::new(4.0, 10.0, 2);
-            fill.prepare(guide);
-            fill.apply(u, v, conf);
-        });
+        for cell in [1.0, 1.6] {
+            assert_fills_within_regions(|guide, u, v, conf| {
+                let mut fill = GridFill::new(4.0, 10.0, 2, cell, 1.0);
+                fill.prepare(guide);
+                fill.apply(u, v, conf);
+            });
+        }
+    }
+
+    #[test]
+    fn grid_blur_keeps_the_filter_width() {
+        // The base grid keeps its [1, 2, 1] / 4 blur exactly.
+        assert_eq!(grid_blur_weight(1.0), 0.25);
+        // Coarser cells: blur, splat and slice variances add up to the base grid's.
+        for cell in [1.1, 1.3, 1.5] {
+            let a = f64::from(grid_blur_weight(cell));
+            let m = f64::from(cell);
+            let total = m * m * (2.0 * a + 1.0 / 3.0);
+            assert!((total - 5.0 / 6.0).abs() < 1e-6, "{cell}: {total}");
+        }
+        assert_eq!(grid_blur_weight(1.6), 0.0);
     }
 
     #[test]
