@@ -550,8 +550,10 @@ fn window_order(pairs: usize) -> Vec<bool> {
 
 /// The interrupt kinds of `/proc/interrupts` counted per window: the ones another
 /// thread of the process can cause on the servo's CPU (TLB shootdowns and function
-/// calls from `munmap` or `mprotect`, rescheduling) and the local timer.
-const IRQ_KINDS: [&str; 4] = ["TLB", "CAL", "RES", "LOC"];
+/// calls from `munmap` or `mprotect`, rescheduling), the local timer, and `DEV`, the
+/// sum of the numbered device lines (a disk's completions land on whichever CPU its
+/// interrupt's affinity names).
+const IRQ_KINDS: [&str; 5] = ["TLB", "CAL", "RES", "LOC", "DEV"];
 
 /// Per-CPU counts of [`IRQ_KINDS`] from `/proc/interrupts` (empty where unreadable).
 fn irq_counts(buf: &mut String) -> Vec<Vec<u64>> {
@@ -560,17 +562,30 @@ fn irq_counts(buf: &mut String) -> Vec<Vec<u64>> {
     let ok = std::fs::File::open("/proc/interrupts")
         .and_then(|mut f| f.read_to_string(buf))
         .is_ok();
-    let mut out = vec![Vec::new(); IRQ_KINDS.len()];
     if !ok {
-        return out;
+        return vec![Vec::new(); IRQ_KINDS.len()];
     }
-    for line in buf.lines() {
+    parse_irqs(buf)
+}
+
+/// Per-CPU counts of [`IRQ_KINDS`] in the text of `/proc/interrupts`.
+fn parse_irqs(text: &str) -> Vec<Vec<u64>> {
+    let mut out = vec![Vec::new(); IRQ_KINDS.len()];
+    for line in text.lines() {
         let mut f = line.split_whitespace();
         let Some(name) = f.next().and_then(|n| n.strip_suffix(':')) else {
             continue;
         };
         if let Some(i) = IRQ_KINDS.iter().position(|k| *k == name) {
             out[i] = f.map_while(|x| x.parse().ok()).collect();
+        } else if name.bytes().all(|b| b.is_ascii_digit()) {
+            let dev = &mut out[IRQ_KINDS.len() - 1];
+            for (cpu, n) in f.map_while(|x| x.parse::<u64>().ok()).enumerate() {
+                if dev.len() <= cpu {
+                    dev.resize(cpu + 1, 0);
+                }
+                dev[cpu] += n;
+            }
         }
     }
     out
@@ -815,7 +830,7 @@ mod tests {
     fn interrupts_are_rated_per_second_of_each_condition() {
         // on for 1 s, off for 2 s, on for 1 s; TLB counts on CPU 1 only
         let s = 1_000_000_000;
-        let irq = |tlb: u64| vec![vec![0, tlb], vec![], vec![], vec![]];
+        let irq = |tlb: u64| vec![vec![0, tlb], vec![], vec![], vec![], vec![]];
         let w = Windows {
             switches: vec![(0, true), (s, false), (3 * s, true), (4 * s, false)],
             irqs: vec![irq(0), irq(100), irq(120), irq(300)],
@@ -830,6 +845,17 @@ mod tests {
         let mut buf = String::new();
         let c = irq_counts(&mut buf);
         assert_eq!(c.len(), IRQ_KINDS.len());
+        let text = "           CPU0       CPU1\n \
+                    24:          1          0  IO-APIC   5-edge      ACPI:Ged\n \
+                    36:          0    2637812 PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0\n\
+                    LOC:   19563087   21516259   Local timer interrupts\n\
+                    TLB:    1602361    1564842   TLB shootdowns\n\
+                    ERR:          0\n";
+        let c = parse_irqs(text);
+        assert_eq!(c[0], vec![1602361, 1564842]);
+        assert_eq!(c[3], vec![19563087, 21516259]);
+        assert_eq!(c[4], vec![1, 2637812], "device lines summed per CPU");
+        assert!(c[1].is_empty(), "no CAL line");
     }
 
     #[test]
