@@ -1,8 +1,8 @@
 //! The avoidance logic on hand-made divergence fields.
 
 use rcs_apps::indoor::{
-    AvoidMode, AvoidParams, Avoider, DivergenceObservation, HazardMaps, OdometryReading,
-    middle_row_into,
+    AvoidMode, AvoidParams, Avoider, DivergenceObservation, DriveLimit, HazardMaps,
+    OdometryReading, StopCause, middle_row_into,
 };
 use rcs_vision::image::Image;
 
@@ -117,9 +117,14 @@ fn imminent_collision_stops_turns_away_and_resumes() {
         c.speed_m_s >= 0.0 && c.speed_m_s <= p.cruise_speed_m_s,
         "{c:?}"
     );
+    assert_eq!(a.last_stop_cause(), None);
+    assert_eq!(a.drive_limit(), DriveLimit::Ramp);
     let c = a.update(dt, odo(0.0), Some(&obs(&wall))).unwrap();
     assert_eq!(c.mode, AvoidMode::Stop);
     assert_eq!(c.speed_m_s, 0.0);
+    // The wall fills the sector ahead: the ahead test raised it; no wandering speed.
+    assert_eq!(a.last_stop_cause(), Some(StopCause::Ahead));
+    assert_eq!(a.drive_limit(), DriveLimit::None);
     // Integrate the turn with the commanded rates.
     let (mut t, mut yaw) = (dt, 0.0f64);
     let mut modes = vec![];
@@ -307,6 +312,7 @@ fn a_stall_told_by_odometry_backs_up_and_turns_away() {
         t += dt;
     }
     let at = stalled_at.expect("no stall told");
+    assert_eq!(a.last_stop_cause(), Some(StopCause::Stall));
     assert!(at - 10.0 >= p.stall_time_s - 1e-9 && at - 10.0 < p.stall_time_s + 1.0);
     // Stop, then back up (negative speed) before turning away.
     assert_eq!(modes.last(), Some(&AvoidMode::Stop), "{modes:?}");
@@ -560,4 +566,35 @@ fn a_corridor_alarm_with_corridor_steer_deg_steers_away_driving_on() {
     let c = b.update(0.05, odo(0.0), Some(&fresh(&side))).unwrap();
     assert!(c.heading_change_rad <= -30f64.to_radians() + 1e-9, "{c:?}");
     assert!(c.turn_rate_rad_s < 0.0, "{c:?}");
+}
+
+#[test]
+fn standstill_turn_turns_away_instead_of_standing_blind_before_a_hazard() {
+    // Ahead, under the stop threshold but close to it: slowed, not stopped.
+    let near = blob(-20.0, 20.0, 0.28);
+    for on in [false, true] {
+        // No speed ramp: the blind creep's own limit sets the speed.
+        let p = AvoidParams {
+            standstill_turn: on,
+            speed_ramp_m_s2: 0.0,
+            ..params()
+        };
+        let (mut a, mode) = warm_with(p.clone(), &near);
+        assert_eq!(mode, AvoidMode::Wander);
+        assert!((a.maps().ahead_divergence - 0.28).abs() < 1e-3);
+        // A saccade: the data is stale and the creep fades before the hazard.
+        a.note_source_reset();
+        let c = a.update(0.1, odo(0.0), None).unwrap();
+        if on {
+            assert_eq!(c.mode, AvoidMode::Stop);
+            assert_eq!(c.speed_m_s, 0.0);
+            assert_eq!(a.last_stop_cause(), Some(StopCause::Standstill));
+            assert_eq!(a.stops(), 1);
+        } else {
+            assert_eq!(c.mode, AvoidMode::Wander);
+            assert_eq!(a.drive_limit(), DriveLimit::Blind);
+            assert!(c.speed_m_s < 0.25 * p.blind_speed_fraction * p.cruise_speed_m_s);
+            assert_eq!(a.stops(), 0);
+        }
+    }
 }

@@ -8,10 +8,14 @@
 //! nominal: backing up is not counted as progress; the total, both ways, is printed too).
 //! `RCS_SIM_TRACE=1` prints the last seconds before the first collision; `RCS_SIM_DIAG=1`
 //! prints how far the footprint could truly have gone on at each stop (ground truth for
-//! judging false alarms: the behaviour never sees it), and the time and distance (forward,
-//! backward) spent in each mode; with `RCS_SIM_DIAG_STOPS=1` also, for each stop made by
-//! the corridor test, the true range, forward and lateral offset of the surface along the
-//! bearing of the column that raised it. `RCS_SIM_TRACE=all` prints, for every collision
+//! judging false alarms: the behaviour never sees it), per stop cause
+//! ([`StopCause`](rcs_apps::indoor::StopCause)) its quantiles and how many stops had less
+//! than 0.4 m or at least 1 m free, and the time, distance (forward, backward) and forward
+//! distance lost against cruise speed in each mode, wandering split by what set its speed
+//! ([`DriveLimit`](rcs_apps::indoor::DriveLimit): cruise, slowed, blind, ramp); with
+//! `RCS_SIM_DIAG_STOPS=1` also, for each stop made by the corridor test, the true range,
+//! forward and lateral offset of the surface along the bearing of the column that raised
+//! it. `RCS_SIM_TRACE=all` prints, for every collision
 //! (not only the first) and without stopping the run, the obstacle hit (kind, height
 //! range), the contact's bearing, and the last 8 s of mode, speed and the signals.
 
@@ -69,14 +73,20 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
     let diag = std::env::var_os("RCS_SIM_DIAG").is_some();
     let (mut last_stops, mut free_at_stop, mut corridor_stops) = (0, Vec::new(), 0);
     let mut free_corridor = Vec::new();
+    // Free distance ahead at each stop, by what raised it.
+    let mut by_cause: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
     // Time and distance (forward, backward) per mode.
     let mut per_mode: std::collections::BTreeMap<String, (f64, f64, f64)> = Default::default();
     for i in 0..steps {
         lp.step().unwrap();
         if diag {
-            let e = per_mode
-                .entry(format!("{:?}", lp.avoider.mode()))
-                .or_default();
+            let mode = lp.avoider.mode();
+            let key = if mode == rcs_apps::indoor::AvoidMode::Wander {
+                format!("W-{:?}", lp.avoider.drive_limit())
+            } else {
+                format!("{mode:?}")
+            };
+            let e = per_mode.entry(key).or_default();
             let v = lp.robot.twist().v_m_s * 0.01;
             e.0 += 0.01;
             if v >= 0.0 {
@@ -90,6 +100,10 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
             last_stops = lp.avoider.stops();
             let free = free_ahead(&lp.world, lp.robot.pose);
             free_at_stop.push(free);
+            by_cause
+                .entry(format!("{:?}", lp.avoider.last_stop_cause()))
+                .or_insert_with(Vec::new)
+                .push(free);
             let m = lp.avoider.maps();
             if m.corridor > m.ahead_mean {
                 corridor_stops += 1;
@@ -200,10 +214,28 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
             qc(0.5),
             qc(0.9)
         );
+        let cruise = AvoidParams::default().cruise_speed_m_s;
         for (mode, (t, fwd, back)) in &per_mode {
             println!(
-                "{name}: {mode:>8}: {:5.1}% of the time, forward {fwd:6.1} m, backward {back:5.1} m",
-                100.0 * t / seconds
+                "{name}: {mode:>12}: {:5.1}% of the time, forward {fwd:6.1} m, backward {back:5.1} m, \
+                 lost {:6.1} m ({:4.1}% of nominal)",
+                100.0 * t / seconds,
+                cruise * t - fwd,
+                100.0 * (cruise * t - fwd) / nominal(seconds)
+            );
+        }
+        for (cause, free) in &mut by_cause {
+            free.sort_by(f64::total_cmp);
+            let q = |f: f64| free[((free.len() as f64 - 1.0) * f) as usize];
+            let needed = free.iter().filter(|&&d| d < 0.4).count();
+            let clear = free.iter().filter(|&&d| d >= 1.0).count();
+            println!(
+                "{name}: stops by {cause:>20}: n {:4}, free q10 {:.2} median {:.2} q90 {:.2}, \
+                 < 0.4 m {needed}, >= 1 m {clear}",
+                free.len(),
+                q(0.1),
+                q(0.5),
+                q(0.9)
             );
         }
     }

@@ -184,6 +184,16 @@ pub struct AvoidParams {
     pub memory_divergence_per_s: f64,
     /// How far ahead a remembered point vetoes forward motion, metres.
     pub memory_lookahead_m: f64,
+    /// While the divergence is stale, the creep fades to a standstill as the last hazard
+    /// seen ahead nears the stop threshold (see `blind_speed_fraction`). Standing, the flow
+    /// shows no divergence, so the next field read clear and the robot drove on into what
+    /// it had slowed for (traced: chair seats, after a saccade reset the flow). With this
+    /// on, a blind creep slowed below a quarter of `blind_speed_fraction` by the hazard is a
+    /// stop (it turns away as the divergence tests' stops do). Off: on the tuning set
+    /// (gauntlet and random seeds 1-5, 26 min) 23.3% of nominal forward on average with 3
+    /// collisions, against 23.0% and 0 (about 21 such stops a run, median 1 m free ahead;
+    /// the collisions were blind creeps after a turn in place that ended facing a chair).
+    pub standstill_turn: bool,
 }
 
 impl Default for AvoidParams {
@@ -238,11 +248,12 @@ impl Default for AvoidParams {
             memory_s: 0.0,
             memory_divergence_per_s: 0.3,
             memory_lookahead_m: 0.4,
+            standstill_turn: false,
         }
     }
 }
 
-const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor, corridor_turn_deg, corridor_depth_factor, corridor_caution, caution_stop_factor, corridor_steer_deg, memory_s, memory_divergence_per_s, memory_lookahead_m";
+const AVOID_KEYS: &str = "hfov_deg, candidates, candidate_span_deg, middle_rows, spread_deg, divergence_weight, previous_weight, goal_weight, stop_divergence_per_s, ahead_half_width_deg, boxed_in_divergence_per_s, boxed_in_stops, boxed_in_window_s, cruise_speed_m_s, slow_divergence_per_s, min_speed_fraction, steer_gain_per_s, max_steer_rate_deg_s, turn_rate_deg_s, turn_away_deg, recovery_turn_deg, stop_time_s, settle_time_s, settle_speed_fraction, wander, blind_after_s, blind_speed_fraction, speed_normalize, speed_window_s, corridor_half_width_m, corridor_weight, corridor_columns, backup_time_s, backup_speed_fraction, speed_ramp_m_s2, stall_time_s, stall_command_fraction, stall_speed_fraction, settle_keep_overshoot, corridor_persist, corridor_urgent_factor, corridor_turn_deg, corridor_depth_factor, corridor_caution, caution_stop_factor, corridor_steer_deg, memory_s, memory_divergence_per_s, memory_lookahead_m, standstill_turn";
 
 impl AvoidParams {
     /// Checks ranges.
@@ -408,6 +419,7 @@ impl AvoidParams {
             "memory_s" => self.memory_s = parse_value(key, value)?,
             "memory_divergence_per_s" => self.memory_divergence_per_s = parse_value(key, value)?,
             "memory_lookahead_m" => self.memory_lookahead_m = parse_value(key, value)?,
+            "standstill_turn" => self.standstill_turn = parse_value(key, value)?,
             _ => {
                 return Err(SimError::UnknownKey {
                     key: key.to_string(),
@@ -655,6 +667,42 @@ pub enum AvoidMode {
     Settle,
 }
 
+/// What raised the last stop (diagnostics: the behaviour acts the same whatever it is).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum StopCause {
+    /// Divergence hazard on every candidate heading.
+    AllHazard,
+    /// The mean divergence of the "ahead" sector.
+    Ahead,
+    /// The facing-surface reading over `caution_stop_factor` times the threshold.
+    Caution,
+    /// The corridor test (flank reading), over its urgent level.
+    CorridorUrgent,
+    /// The corridor test (flank reading).
+    Corridor,
+    /// The stall check (odometry).
+    Stall,
+    /// A blind creep slowed to a standstill by the last hazard (`standstill_turn`).
+    Standstill,
+}
+
+/// What set the forward speed of the last wandering command (diagnostics).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum DriveLimit {
+    /// Not wandering or settling (stopping, backing up, turning in place).
+    None,
+    /// Cruise speed.
+    Cruise,
+    /// Slowed by the divergence ahead (or caution).
+    Slowed,
+    /// Creeping: the divergence is stale.
+    Blind,
+    /// Settling after a turn.
+    Settle,
+    /// Held back by the speed ramp.
+    Ramp,
+}
+
 /// One steering decision.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SteeringCommand {
@@ -740,7 +788,13 @@ pub struct Avoider {
     last_pan_rad: f64,
     memory_vetoes_total: usize,
     steers_total: usize,
+    last_cause: Option<StopCause>,
+    drive_limit: DriveLimit,
 }
+
+/// `standstill_turn`: the hazard slow-down (0..1) at which a blind creep has faded to a
+/// quarter of its speed.
+const STANDSTILL_SLOWDOWN: f64 = 0.75;
 
 /// Capacity of the obstacle memory (points).
 const MEMORY_POINTS: usize = 256;
@@ -779,6 +833,8 @@ impl Avoider {
             last_pan_rad: 0.0,
             memory_vetoes_total: 0,
             steers_total: 0,
+            last_cause: None,
+            drive_limit: DriveLimit::None,
         })
     }
 
@@ -815,6 +871,16 @@ impl Avoider {
     /// Corridor alarms answered by steering away instead of stopping, so far.
     pub fn corridor_steers(&self) -> usize {
         self.steers_total
+    }
+
+    /// What raised the last stop, `None` before the first.
+    pub fn last_stop_cause(&self) -> Option<StopCause> {
+        self.last_cause
+    }
+
+    /// What set the forward speed of the last command.
+    pub fn drive_limit(&self) -> DriveLimit {
+        self.drive_limit
     }
 
     /// Forward motions vetoed by a remembered obstacle out of view so far.
@@ -905,6 +971,14 @@ impl Avoider {
         if left <= right { 1.0 } else { -1.0 }
     }
 
+    /// How close the last divergence ahead came to the stop threshold (0..1).
+    fn hazard_slowdown(&self) -> f64 {
+        let p = &self.maps.params;
+        let a = f64::from(self.maps.ahead_divergence);
+        ((a - p.slow_divergence_per_s) / (p.stop_divergence_per_s - p.slow_divergence_per_s))
+            .clamp(0.0, 1.0)
+    }
+
     /// The stall check: commanded forward (on average) but the wheels do not turn.
     fn stalled(&mut self, now_s: f64, measured_m_s: f64) -> bool {
         let p = &self.maps.params;
@@ -946,6 +1020,7 @@ impl Avoider {
         self.position.1 += step * yaw_rad.sin();
         if self.stalled(now_s, odometry.speed_m_s) {
             self.stalls_total += 1;
+            self.last_cause = Some(StopCause::Stall);
             self.stall_since_s = None;
             self.turn_sign = self.freer_side();
             self.turn_left_rad = p.turn_away_deg.to_radians();
@@ -1019,6 +1094,19 @@ impl Avoider {
                     self.stops.push(now_s);
                 }
                 self.stops_total += 1;
+                let corridor_urgent = f64::from(self.maps.corridor)
+                    > p.corridor_urgent_factor * p.stop_divergence_per_s;
+                self.last_cause = Some(if all_hazard {
+                    StopCause::AllHazard
+                } else if ahead_alarm {
+                    StopCause::Ahead
+                } else if corridor_urgent {
+                    StopCause::CorridorUrgent
+                } else if corridor_stop {
+                    StopCause::Corridor
+                } else {
+                    StopCause::Caution
+                });
                 // To the side with less divergence hazard. (Away from the side of the
                 // corridor column instead was measured worse: 5 collisions in the tuning
                 // runs against 0.)
@@ -1061,7 +1149,38 @@ impl Avoider {
             self.turn_last_yaw = yaw_rad;
             self.enter(AvoidMode::TurnAway, now_s);
         }
+        if p.standstill_turn
+            && self.mode == AvoidMode::Wander
+            && now_s - self.last_fresh_s > p.blind_after_s
+            && self.hazard_slowdown() >= STANDSTILL_SLOWDOWN
+        {
+            // Standing, the flow cannot tell what it slowed for: turn away instead.
+            self.stops.retain(|&t| now_s - t <= p.boxed_in_window_s);
+            if self.stops.len() < self.stops.capacity() {
+                self.stops.push(now_s);
+            }
+            self.stops_total += 1;
+            self.last_cause = Some(StopCause::Standstill);
+            self.turn_sign = self.freer_side();
+            let boxed = self.stops.len() >= p.boxed_in_stops;
+            let angle = if boxed {
+                self.recoveries_total += 1;
+                self.stops.clear();
+                p.recovery_turn_deg
+            } else {
+                p.turn_away_deg
+            };
+            self.turn_left_rad = angle.to_radians();
+            self.turn_last_yaw = yaw_rad;
+            let mode = if boxed {
+                AvoidMode::Recover
+            } else {
+                AvoidMode::Stop
+            };
+            self.enter(mode, now_s);
+        }
         let in_mode = now_s - self.mode_since_s;
+        let mut wander_limit = DriveLimit::Cruise;
         let cmd = match self.mode {
             AvoidMode::Wander | AvoidMode::Settle => {
                 if p.settle_keep_overshoot
@@ -1077,11 +1196,14 @@ impl Avoider {
                 let max_rate = p.max_steer_rate_deg_s.to_radians();
                 let rate = (p.steer_gain_per_s * change).clamp(-max_rate, max_rate);
                 let blind = now_s - self.last_fresh_s > p.blind_after_s;
-                // How close the last divergence ahead came to the stop threshold (0..1).
-                let a = f64::from(self.maps.ahead_divergence);
-                let s = ((a - p.slow_divergence_per_s)
-                    / (p.stop_divergence_per_s - p.slow_divergence_per_s))
-                    .clamp(0.0, 1.0);
+                let s = self.hazard_slowdown();
+                wander_limit = if blind {
+                    DriveLimit::Blind
+                } else if s > 0.0 {
+                    DriveLimit::Slowed
+                } else {
+                    DriveLimit::Cruise
+                };
                 let fraction = if self.mode == AvoidMode::Settle {
                     p.settle_speed_fraction
                 } else if blind {
@@ -1163,10 +1285,17 @@ impl Avoider {
         let dt = (now_s - self.last_update_s).max(0.0);
         self.last_update_s = now_s;
         let mut cmd = cmd;
+        let wander_speed = cmd.speed_m_s;
         if p.speed_ramp_m_s2 > 0.0 && cmd.mode == AvoidMode::Wander {
             let limit = self.last_speed_m_s.max(0.0) + p.speed_ramp_m_s2 * dt;
             cmd.speed_m_s = cmd.speed_m_s.min(limit);
         }
+        self.drive_limit = match cmd.mode {
+            AvoidMode::Settle => DriveLimit::Settle,
+            AvoidMode::Wander if cmd.speed_m_s < wander_speed - 1e-9 => DriveLimit::Ramp,
+            AvoidMode::Wander => wander_limit,
+            _ => DriveLimit::None,
+        };
         self.last_speed_m_s = cmd.speed_m_s;
         let k = if p.speed_window_s > 0.0 {
             (dt / p.speed_window_s).min(1.0)

@@ -12,8 +12,8 @@
 pub mod avoid;
 
 pub use avoid::{
-    AvoidMode, AvoidParams, Avoider, DivergenceObservation, HazardMaps, OdometryReading,
-    SteeringCommand, middle_row_into,
+    AvoidMode, AvoidParams, Avoider, DivergenceObservation, DriveLimit, HazardMaps,
+    OdometryReading, SteeringCommand, StopCause, middle_row_into,
 };
 pub mod harness;
 pub mod vision;
