@@ -102,7 +102,7 @@ fn run(world: World, seconds: f64, name: &str) -> RunSummary {
             free_at_stop.push(free);
             by_cause
                 .entry(format!("{:?}", lp.avoider.last_stop_cause()))
-                .or_insert_with(Vec::new)
+                .or_default()
                 .push(free);
             let m = lp.avoider.maps();
             if m.corridor > m.ahead_mean {
