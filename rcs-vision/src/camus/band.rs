@@ -719,37 +719,8 @@ macro_rules! lanes_impl {
                 unsafe { $set1(x) }
             }
             lanes_impl!(@bin $add add, $sub sub, $mul mul, $div div, $min min, $max max,
-                $and and, $andnot andnot, $or or);
-            #[inline(always)]
-            unsafe fn lt(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $lt(self, b) }
-            }
-            #[inline(always)]
-            unsafe fn gt(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $gt(self, b) }
-            }
-            #[inline(always)]
-            unsafe fn ge(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $ge(self, b) }
-            }
-            #[inline(always)]
-            unsafe fn eq(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $eq(self, b) }
-            }
-            #[inline(always)]
-            unsafe fn ngt(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $ngt(self, b) }
-            }
-            #[inline(always)]
-            unsafe fn nlt(self, b: Self) -> Self {
-                // SAFETY: as the trait's.
-                unsafe { $nlt(self, b) }
-            }
+                $and and, $andnot andnot, $or or, $lt lt, $gt gt, $ge ge, $eq eq,
+                $ngt ngt, $nlt nlt);
             #[inline(always)]
             unsafe fn blend(self, b: Self, mask: Self) -> Self {
                 // SAFETY: as the trait's.
@@ -757,12 +728,12 @@ macro_rules! lanes_impl {
             }
         }
     };
-    (@bin $($f:ident $name:ident),*) => {
+    (@bin $($f:tt $name:ident),*) => {
         $(
             #[inline(always)]
             unsafe fn $name(self, b: Self) -> Self {
                 // SAFETY: as the trait's.
-                unsafe { $f(self, b) }
+                unsafe { ($f)(self, b) }
             }
         )*
     };
