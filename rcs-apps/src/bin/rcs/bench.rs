@@ -88,6 +88,10 @@ pub struct Args {
     /// (the writer drains what was queued before a pause), ms.
     #[arg(long, default_value_t = 100.0)]
     pub guard_ms: f64,
+    /// `record --paired`: record this long before the first window, left out of both
+    /// conditions (the recording's start-up: first allocations, first chunks), ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub warmup_ms: f64,
 }
 
 /// `--cycle-phase`: `avoid_tick`, `free` or microseconds (0 to below 1000).

@@ -502,7 +502,16 @@ struct Split {
     excluded: u64,
     /// Cycles while recording, guards included (the time images were recorded).
     on_with_guards: u64,
+    /// Cycles before the first switch (the warm-up, when there is one).
+    before_first: u64,
+    /// Per window (after its guard): recording or not, and the cycles that started more
+    /// than [`LATE_NS`] late; shows whether late cycles cluster in one condition's
+    /// windows or in an episode across both.
+    late_per_window: Vec<(bool, u32)>,
 }
+
+/// What `late_per_window` counts as a late start, ns.
+const LATE_NS: u64 = 5_000;
 
 /// Splits `trace`'s cycles by the state of the recording at each deadline: `switches`
 /// are `(CLOCK_MONOTONIC ns, recording after the switch)` in time order; a cycle whose
@@ -518,16 +527,24 @@ fn split_by_window(trace: &rcs_core::CycleTrace, switches: &[(u64, bool)], guard
         // switches[i - 1] is the last one at or before the deadline
         let Some(&(at, on)) = i.checked_sub(1).and_then(|j| switches.get(j)) else {
             split.excluded += 1;
+            split.before_first += 1;
             continue;
         };
         split.on_with_guards += u64::from(on);
         if deadline - at < guard_ns {
             split.excluded += 1;
-        } else if on {
+            continue;
+        }
+        if on {
             split.on.record(late);
         } else {
             split.off.record(late);
         }
+        if split.late_per_window.len() < i {
+            split.late_per_window.resize(i, (false, 0));
+        }
+        let w = &mut split.late_per_window[i - 1];
+        *w = (on, w.1 + u32::from(late > LATE_NS));
     }
     split
 }
@@ -630,10 +647,15 @@ impl Windows {
 fn toggle(
     switch: rcs_log::PauseSwitch,
     order: Vec<bool>,
-    window: Duration,
+    (warmup, window): (Duration, Duration),
     stop: Arc<AtomicBool>,
 ) -> Windows {
     let mut buf = String::with_capacity(1 << 14);
+    if !warmup.is_zero() {
+        // recording before the first window: its cycles precede the first switch
+        switch.resume();
+        std::thread::sleep(warmup);
+    }
     let mut w = Windows {
         switches: Vec::with_capacity(order.len()),
         irqs: Vec::with_capacity(order.len() + 1),
@@ -685,6 +707,7 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
     let setup = Setup::of(args)?;
     let window = Duration::from_secs_f64(args.window_ms.max(1.0) * 1e-3);
     let guard_ns = (args.guard_ms.max(0.0) * 1e6) as u64;
+    let warmup = Duration::from_secs_f64(args.warmup_ms.max(0.0) * 1e-3);
     anyhow::ensure!(
         guard_ns < window.as_nanos() as u64,
         "--guard-ms {} must be shorter than --window-ms {}",
@@ -704,16 +727,18 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
         // paused until the first window (the start-up belongs to neither)
         switch.pause();
         let mut ex = setup.rt.executor(h);
-        ex.trace(Level::Servo, (setup.secs * 1000.0) as usize + 1000);
+        // the windows take `secs`, after the warm-up
+        let run_s = setup.secs + warmup.as_secs_f64();
+        ex.trace(Level::Servo, (run_s * 1000.0) as usize + 1000);
         let stop = Arc::new(AtomicBool::new(false));
         let toggler = {
             let (switch, stop) = (switch.clone(), Arc::clone(&stop));
             let order = window_order(pairs);
             std::thread::Builder::new()
                 .name("bench-toggle".into())
-                .spawn(move || toggle(switch, order, window, stop))?
+                .spawn(move || toggle(switch, order, (warmup, window), stop))?
         };
-        let (r, probe) = probed_run(&mut ex, setup.secs, setup.servo_cpu)?;
+        let (r, probe) = probed_run(&mut ex, run_s, setup.servo_cpu)?;
         stop.store(true, Ordering::Relaxed);
         let windows = toggler
             .join()
@@ -733,13 +758,23 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
         pooled_off.merge(&split.off);
         let ratio = p99_ratio(&split.on, &split.off);
         ratios.push(ratio);
-        // 1 kHz servo: one cycle per ms
-        let on_s = split.on_with_guards as f64 * 1e-3;
+        // 1 kHz servo: one cycle per ms; the warm-up recorded too
+        let warm = if warmup.is_zero() {
+            0
+        } else {
+            split.before_first
+        };
+        let on_s = (split.on_with_guards + warm) as f64 * 1e-3;
         rounds.push(json!({
             "recording_late_us": late_json(&split.on),
             "paused_late_us": late_json(&split.off),
             "late_p99_ratio": ratio,
             "excluded_cycles": split.excluded,
+            "late_over_5us_per_window": split
+                .late_per_window
+                .iter()
+                .map(|&(on, n)| json!([if on { "rec" } else { "off" }, n]))
+                .collect::<Vec<_>>(),
             "untraced_cycles": trace.untraced,
             "switches": switches.len(),
             "servo_cpu_irq_per_s_recording_paused": setup
@@ -761,6 +796,7 @@ fn run_paired(args: &Args) -> anyhow::Result<ExitCode> {
         "seconds_per_run": setup.secs,
         "window_ms": args.window_ms,
         "guard_ms": args.guard_ms,
+        "warmup_ms": args.warmup_ms,
         "rounds": args.rounds.max(1),
         "compression": args.compression,
         "servo_spin_us": args.spin_us,
@@ -813,9 +849,18 @@ mod tests {
         let s = split_by_window(&trace(&ms, &late), &sw, 2_000_000);
         // before 10: 5 excluded; guards 10-11, 20-21, 30-31: 6 excluded
         assert_eq!(s.excluded, 11);
+        assert_eq!(s.before_first, 5);
         assert_eq!(s.on.count(), 8 + 8);
         assert_eq!(s.off.count(), 8);
         assert_eq!(s.on_with_guards, 20);
+        // per window after its guard: none late (all under 5 us)
+        assert_eq!(s.late_per_window, vec![(true, 0), (false, 0), (true, 0)]);
+        let late = vec![6_000; ms.len()];
+        let all_late = split_by_window(&trace(&ms, &late), &sw, 2_000_000);
+        assert_eq!(
+            all_late.late_per_window,
+            vec![(true, 8), (false, 8), (true, 8)]
+        );
         assert_eq!(s.on.summary_us().max, 1.0);
         assert_eq!(s.off.summary_us().max, 0.01);
         // a switch exactly at a deadline applies to it
